@@ -1,0 +1,268 @@
+"""Scenarios: the numbers that define one instance of the paper's model (MODEL.md).
+
+A scenario is a YAML mapping (see README, "Scenario format"), or one of the named presets of the
+paper's Section IV. `load_scenario(spec)` takes either a preset name or a path to a YAML file and
+returns a validated, immutable `Scenario`. Every validation failure raises `ScenarioError` naming
+the file, the field and what was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+# beta0 = (2^20 - 1) * 1e-6 makes e_T = 1 + dx^2 + dy^2 quanta exactly for h = c = 100 m (MODEL.md).
+PAPER_BETA0 = 1.048575
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used: the message names the source, the field and what was expected."""
+
+
+@dataclass(frozen=True)
+class Radio:
+    """Radio constants of eqs. (3)-(4)."""
+
+    packet_bits: float = 20e6  # S: size of one status update
+    bandwidth_hz: float = 1e6  # B
+    noise_dbm: float = -100.0  # sigma^2 at the UAV
+    beta0: float = PAPER_BETA0  # channel gain at 1 m
+    quantum_mj: float = 1.0  # q = E_max / e_max: energy of one battery quantum
+
+
+@dataclass(frozen=True)
+class Node:
+    """One ground node m."""
+
+    cell: tuple[int, int]  # L_m, grid indices (x east, y north)
+    battery_quanta: int  # e_max,m: the battery starts full
+    aoi_max: int = 50  # A_max,m
+    weight: float = 1.0  # lambda_m
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One instance of the model. Cells are `(x, y)` grid indices; see MODEL.md for every rule."""
+
+    name: str
+    grid_size: int  # G: the grid is G x G cells
+    cell_size_m: float  # c: side of a cell
+    height_m: float  # h: flight height
+    start: tuple[int, int]  # L_i
+    final: tuple[int, int]  # L_f
+    tau: int  # number of slots
+    nodes: tuple[Node, ...]
+    radio: Radio = Radio()
+    initial_aoi: int = 1  # A_m(1)
+
+    @property
+    def num_nodes(self) -> int:
+        return len(self.nodes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario as a plain mapping, the YAML format `load_scenario` reads."""
+        return {
+            "name": self.name,
+            "grid_size": self.grid_size,
+            "cell_size_m": self.cell_size_m,
+            "height_m": self.height_m,
+            "start": list(self.start),
+            "final": list(self.final),
+            "tau": self.tau,
+            "initial_aoi": self.initial_aoi,
+            "radio": dataclasses.asdict(self.radio),
+            "nodes": [
+                {"cell": list(n.cell), "battery_quanta": n.battery_quanta, "aoi_max": n.aoi_max,
+                 "weight": n.weight}
+                for n in self.nodes
+            ],
+        }
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None)
+
+    def content_hash(self) -> str:
+        """SHA-256 of everything but the name: two scenarios with the same numbers share it."""
+        body = self.to_dict()
+        body.pop("name")
+        return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation
+
+_TOP_KEYS = {"name", "grid_size", "cell_size_m", "height_m", "start", "final", "tau", "nodes",
+             "radio", "initial_aoi"}
+_REQUIRED = {"grid_size", "cell_size_m", "height_m", "start", "final", "tau", "nodes"}
+_NODE_KEYS = {"cell", "battery_quanta", "aoi_max", "weight"}
+_RADIO_KEYS = {f.name for f in dataclasses.fields(Radio)}
+
+
+class _Checker:
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, field: str, expected: str, got: Any = dataclasses.MISSING) -> ScenarioError:
+        got_text = "" if got is dataclasses.MISSING else f", got {got!r}"
+        return ScenarioError(f"{self.source}: field '{field}': expected {expected}{got_text}")
+
+    def integer(self, value: Any, field: str, minimum: int | None = None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(field, "an integer", value)
+        if minimum is not None and value < minimum:
+            raise self.fail(field, f"an integer >= {minimum}", value)
+        return value
+
+    def number(self, value: Any, field: str, positive: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise self.fail(field, "a finite number", value)
+        if positive and value <= 0:
+            raise self.fail(field, "a number > 0", value)
+        return float(value)
+
+    def cell(self, value: Any, field: str, grid_size: int) -> tuple[int, int]:
+        if (not isinstance(value, (list, tuple)) or len(value) != 2
+                or any(isinstance(v, bool) or not isinstance(v, int) for v in value)):
+            raise self.fail(field, "a cell [x, y] of two integers", value)
+        x, y = value
+        if not (0 <= x < grid_size and 0 <= y < grid_size):
+            raise self.fail(field, f"a cell inside the {grid_size} x {grid_size} grid "
+                                   f"(indices 0..{grid_size - 1})", list(value))
+        return (x, y)
+
+    def keys(self, mapping: Any, allowed: set[str], field: str, required: set[str] = frozenset()):
+        if not isinstance(mapping, dict):
+            raise self.fail(field or "(top level)", "a mapping", mapping)
+        for key in mapping:
+            if key not in allowed:
+                where = f"{field}.{key}" if field else str(key)
+                raise self.fail(where, f"one of the known keys {sorted(allowed)} (unknown key)")
+        for key in sorted(required):
+            if key not in mapping:
+                where = f"{field}.{key}" if field else key
+                raise self.fail(where, "a value (required field is missing)")
+
+
+def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None = None) -> Scenario:
+    """Validate a mapping in the YAML format and build the `Scenario`."""
+    check = _Checker(source)
+    check.keys(data, _TOP_KEYS, "", _REQUIRED)
+    grid_size = check.integer(data["grid_size"], "grid_size", minimum=1)
+    cell_size_m = check.number(data["cell_size_m"], "cell_size_m", positive=True)
+    height_m = check.number(data["height_m"], "height_m", positive=True)
+    start = check.cell(data["start"], "start", grid_size)
+    final = check.cell(data["final"], "final", grid_size)
+    tau = check.integer(data["tau"], "tau", minimum=1)
+    distance = abs(final[0] - start[0]) + abs(final[1] - start[1])
+    if distance > tau:
+        raise check.fail("tau", f"at least {distance} slots, the Manhattan distance from start "
+                                f"{list(start)} to final {list(final)} (the UAV could never arrive)",
+                         tau)
+    initial_aoi = check.integer(data.get("initial_aoi", 1), "initial_aoi", minimum=1)
+
+    radio_data = data.get("radio", {})
+    check.keys(radio_data, _RADIO_KEYS, "radio")
+    radio_values = {}
+    for key in _RADIO_KEYS:
+        if key in radio_data:
+            radio_values[key] = check.number(radio_data[key], f"radio.{key}",
+                                             positive=key != "noise_dbm")
+    radio = Radio(**radio_values)
+
+    nodes_data = data["nodes"]
+    if not isinstance(nodes_data, list) or not nodes_data:
+        raise check.fail("nodes", "a non-empty list of nodes", nodes_data)
+    weights_given = ["weight" in n for n in nodes_data if isinstance(n, dict)]
+    if any(weights_given) and not all(weights_given):
+        raise check.fail("nodes", "a weight on every node or on none (then lambda = 1/M)")
+    nodes = []
+    for i, node_data in enumerate(nodes_data):
+        field = f"nodes[{i}]"
+        check.keys(node_data, _NODE_KEYS, field, {"cell", "battery_quanta"})
+        cell = check.cell(node_data["cell"], f"{field}.cell", grid_size)
+        battery = node_data["battery_quanta"]
+        if isinstance(battery, int) and not isinstance(battery, bool) and battery < 0:
+            raise check.fail(f"{field}.battery_quanta", "a battery of 0 quanta or more "
+                                                        "(negative battery)", battery)
+        battery = check.integer(battery, f"{field}.battery_quanta", minimum=0)
+        aoi_max = check.integer(node_data.get("aoi_max", 50), f"{field}.aoi_max", minimum=1)
+        if initial_aoi > aoi_max:
+            raise check.fail(f"{field}.aoi_max", f"at least initial_aoi = {initial_aoi}", aoi_max)
+        weight = node_data.get("weight", 1.0 / len(nodes_data))
+        weight = check.number(weight, f"{field}.weight")
+        if weight <= 0:
+            raise check.fail(f"{field}.weight", "a weight > 0 (weights must be positive)", weight)
+        nodes.append(Node(cell=cell, battery_quanta=battery, aoi_max=aoi_max, weight=weight))
+
+    scenario_name = data.get("name", name if name is not None else Path(source).stem)
+    if not isinstance(scenario_name, str) or not scenario_name:
+        raise check.fail("name", "a non-empty string", scenario_name)
+    return Scenario(name=scenario_name, grid_size=grid_size, cell_size_m=cell_size_m,
+                    height_m=height_m, start=start, final=final, tau=tau, nodes=tuple(nodes),
+                    radio=radio, initial_aoi=initial_aoi)
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's scenarios (Section IV and MODEL.md's table)
+
+def _paper(name: str, cells: list[tuple[int, int]], tau: int, battery_quanta: int) -> Scenario:
+    m = len(cells)
+    return Scenario(
+        name=name, grid_size=11, cell_size_m=100.0, height_m=100.0, start=(0, 5), final=(10, 5),
+        tau=tau,
+        nodes=tuple(Node(cell=c, battery_quanta=battery_quanta, aoi_max=50, weight=1.0 / m)
+                    for c in cells),
+    )
+
+
+def _build_presets() -> dict[str, Scenario]:
+    presets: dict[str, Scenario] = {}
+
+    def add(s: Scenario) -> None:
+        presets[s.name] = s
+
+    for y in range(5, 11):
+        add(_paper(f"paper-1-y{y}", [(5, y)], tau=10, battery_quanta=26))
+    add(_paper("paper-2", [(2, 10), (8, 10)], tau=16, battery_quanta=5))
+    three = [(5, 10), (0, 0), (0, 10)]
+    for k in range(11):
+        add(_paper(f"paper-3-e{2 ** k}", three, tau=100, battery_quanta=2 ** k))
+    for tau in range(10, 101, 10):
+        add(_paper(f"paper-4-tau{tau}", three, tau=tau, battery_quanta=100))
+    for k in range(5):
+        add(_paper(f"paper-5-k{k}", [(5, 6 + k), (4 - k, 4 - k), (6 + k, 4 - k)], tau=100,
+                   battery_quanta=100))
+    return presets
+
+
+PRESETS: dict[str, Scenario] = _build_presets()
+DEFAULT_SCENARIO = "paper-2"
+
+
+def load_scenario(spec: str | Path | Scenario) -> Scenario:
+    """A preset name, or a path to a YAML scenario file, as a validated `Scenario`."""
+    if isinstance(spec, Scenario):
+        return spec
+    text = str(spec)
+    if text in PRESETS:
+        return PRESETS[text]
+    path = Path(text)
+    if not path.exists():
+        close = [n for n in PRESETS if n.startswith(text.split("-y")[0].split("-e")[0][:7])]
+        hint = f" (presets like {', '.join(close[:4])}; `planner scenarios` lists all)" if close \
+            else " (`planner scenarios` lists the presets)"
+        raise ScenarioError(f"{text}: not a preset name and no such file{hint}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot be read: {exc.strerror}") from None
+    return scenario_from_dict(data, source=str(path), name=path.stem)
