@@ -255,10 +255,8 @@ def load_scenario(spec: str | Path | Scenario) -> Scenario:
         return PRESETS[text]
     path = Path(text)
     if not path.exists():
-        close = [n for n in PRESETS if n.startswith(text.split("-y")[0].split("-e")[0][:7])]
-        hint = f" (presets like {', '.join(close[:4])}; `planner scenarios` lists all)" if close \
-            else " (`planner scenarios` lists the presets)"
-        raise ScenarioError(f"{text}: not a preset name and no such file{hint}")
+        raise ScenarioError(f"{text}: not a preset name and no such file "
+                            "(`planner scenarios` lists the presets)")
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
