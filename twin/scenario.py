@@ -86,13 +86,22 @@ class Scenario:
         }
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None)
+        return yaml.dump(self.to_dict(), Dumper=_FlowListDumper, sort_keys=False)
 
     def content_hash(self) -> str:
         """SHA-256 of everything but the name: two scenarios with the same numbers share it."""
         body = self.to_dict()
         body.pop("name")
         return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+class _FlowListDumper(yaml.SafeDumper):
+    """Cells as `[x, y]`, mappings in block style."""
+
+
+_FlowListDumper.add_representer(
+    list, lambda dumper, data: dumper.represent_sequence(
+        "tag:yaml.org,2002:seq", data, flow_style=not any(isinstance(v, dict) for v in data)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -121,6 +130,11 @@ class _Checker:
         return value
 
     def number(self, value: Any, field: str, positive: bool = False) -> float:
+        if isinstance(value, str):  # PyYAML reads 2.0e6 (no exponent sign) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                raise self.fail(field, "a finite number", value) from None
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise self.fail(field, "a finite number", value)
         if positive and value <= 0:

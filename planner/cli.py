@@ -1,0 +1,221 @@
+"""The `planner` command line: thin commands that parse, delegate to one function, and print.
+
+Every user mistake ends in one line on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from importlib import metadata
+
+from twin.model import InfeasibleAction, Model
+from twin.scenario import PRESETS, ScenarioError, load_scenario
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A user mistake the CLI reports in one line (exit 2)."""
+
+
+# Errors that are the user's to fix: reported in one line, exit 2. Modules add theirs here.
+USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, ScenarioError, InfeasibleAction)
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from planner.simulate import ActionsFileError
+    return USER_ERRORS + (ActionsFileError,)
+
+
+SCENARIO_HELP = ("a preset name (`planner scenarios` lists them) or a path to a scenario YAML file")
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=2))
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.6g}" if value != int(value) else str(int(value))
+
+
+# --- scenarios ------------------------------------------------------------------------------------
+
+def cmd_scenarios(args) -> int:
+    if args.name:
+        print(load_scenario(args.name).to_yaml(), end="")
+        return 0
+    if args.json:
+        _print_json([{"name": n, "tau": s.tau, "nodes": [list(x.cell) for x in s.nodes],
+                      "battery_quanta": s.nodes[0].battery_quanta} for n, s in PRESETS.items()])
+        return 0
+    print(f"{'name':<16} {'tau':>4} {'e_max':>6}  nodes (cells)")
+    for name, s in PRESETS.items():
+        cells = " ".join(f"({n.cell[0]},{n.cell[1]})" for n in s.nodes)
+        print(f"{name:<16} {s.tau:>4} {s.nodes[0].battery_quanta:>6}  {cells}")
+    print(f"\n{len(PRESETS)} presets; `planner scenarios NAME` prints one as YAML.")
+    return 0
+
+
+# --- simulate -------------------------------------------------------------------------------------
+
+def cmd_simulate(args) -> int:
+    from planner.simulate import read_actions_file, simulate
+    model = Model(load_scenario(args.scenario))
+    trace = simulate(model, read_actions_file(model, args.actions))
+    if args.json:
+        _print_json({"sum_aoi": trace.sum_aoi, "slots": [r.__dict__ for r in trace.slots]})
+        return 0
+    print(f"{'slot':>4}  {'cell':<8} {'slack':>5}  {'action':<7} {'cost':>8}  aoi | battery")
+    for r in trace.slots:
+        action = f"{r.action[0]} {r.action[1]}"
+        print(f"{r.slot:>4}  {str(tuple(r.cell)):<8} {r.slack:>5}  {action:<7} {_fmt(r.cost):>8}  "
+              f"{' '.join(map(str, r.aoi))} | {' '.join(map(str, r.battery))}")
+    print(f"sum-AoI G = {_fmt(trace.sum_aoi)}  (final cell {tuple(trace.final_cell)})")
+    return 0
+
+
+# --- solve ----------------------------------------------------------------------------------------
+
+def cmd_solve(args) -> int:
+    from planner.simulate import actions_as_pairs
+    from planner.solver import SolverTimeout, solve
+    model = Model(load_scenario(args.scenario))
+    started = time.perf_counter()
+    try:
+        solution = solve(model, method=args.method, time_limit_s=args.time_limit)
+    except SolverTimeout as exc:
+        raise UsageError(f"{exc}; `--method beam` gives the best G it finds") from None
+    seconds = time.perf_counter() - started
+    pairs = actions_as_pairs(model, solution.actions)
+    if args.json:
+        _print_json({"sum_aoi": solution.sum_aoi, "actions": pairs, "method": solution.method,
+                     "optimal": solution.optimal, "seconds": seconds})
+        return 0
+    kind = "optimal" if solution.optimal else "best found (not proved optimal)"
+    print(f"{model.scenario.name}: sum-AoI G = {_fmt(solution.sum_aoi)}, {kind}, "
+          f"{solution.method} in {seconds:.3f} s")
+    print("actions: " + json.dumps(pairs))
+    return 0
+
+
+# --- eval -----------------------------------------------------------------------------------------
+
+def make_cli_policy(name: str, model: Model, **kwargs):
+    """A policy from its CLI name: distance, random, exact, beam."""
+    from planner.baselines import make_policy
+    try:
+        return make_policy(name, **kwargs)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_eval(args) -> int:
+    from planner.evaluate import DEFAULT_EPISODES, evaluate
+    model = Model(load_scenario(args.scenario))
+    policy = make_cli_policy(args.policy, model)
+    episodes = args.episodes or DEFAULT_EPISODES.get(args.policy, 1)
+    bar = None
+    if episodes > 1 and not args.json:
+        from tqdm import tqdm
+        bar = tqdm(total=episodes, desc=f"eval {args.policy}", unit="ep", leave=False, disable=None)
+    result = evaluate(model, policy, episodes, seed=args.seed,
+                      progress=(lambda k, n: bar.update(1)) if bar else None)
+    if bar:
+        bar.close()
+    if args.json:
+        _print_json(result.to_json())
+        return 0
+    spread = f" +- {_fmt(result.sum_aoi_std)} over {episodes} episodes" if episodes > 1 else ""
+    print(f"{model.scenario.name}: policy {result.policy}: sum-AoI G = "
+          f"{_fmt(result.sum_aoi_mean)}{spread}")
+    return 0
+
+
+# --- parser ---------------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="planner",
+        description="Plan UAV flights and radio schedules that keep the information from "
+                    "energy-limited ground sensors fresh (minimum weighted sum Age-of-Information), "
+                    "and fly them over MAVLink.",
+        epilog="Example: planner solve paper-2 --json; planner eval paper-4-tau50 --policy random")
+    try:
+        version = metadata.version("uav-aoi-planner")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("scenarios", help="list the paper's scenario presets, or print one as YAML",
+                       description="Without NAME: the presets. With NAME (a preset or a YAML "
+                                   "file): the resolved scenario as YAML, ready to edit.")
+    p.add_argument("name", nargs="?", metavar="NAME", help=SCENARIO_HELP)
+    p.add_argument("--json", action="store_true", help="machine-readable list")
+    p.set_defaults(func=cmd_scenarios)
+
+    p = sub.add_parser("simulate", help="replay an action sequence in the twin, slot by slot",
+                       description="Replay FILE's actions in the twin and print G with the "
+                                   "per-slot trace. An infeasible action is an error naming the "
+                                   "slot and the reason (exit 2).")
+    p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
+    p.add_argument("--actions", required=True, metavar="FILE",
+                   help='JSON list of [move, node] pairs, e.g. [["N", 0], ["E", 1]]: move one of '
+                        'N S E W I, node 0 for none or 1..M. After arrival at the final cell the '
+                        'list may stop: (I, 0) fills the remaining slots.')
+    p.add_argument("--json", action="store_true", help="print {sum_aoi, slots} as JSON")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("solve", help="the exact optimum (or a beam search bound) of a scenario",
+                       description="Exact: dynamic programming over reachable states with "
+                                   "dominance and bound pruning, proving optimality. Beam: the "
+                                   "same expansion keeping the best states per slot (a G, not a "
+                                   "proof), for instances too large for the exact solver.")
+    p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
+    p.add_argument("--method", choices=["exact", "beam"], default="exact",
+                   help="exact (default) or beam")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="give up the exact search after this long (default: no limit)")
+    p.add_argument("--json", action="store_true",
+                   help="print {sum_aoi, actions, method, optimal, seconds} as JSON")
+    p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("eval", help="the sum-AoI G of a policy, over episodes",
+                       description="Run POLICY in the twin and report the mean and spread of G.")
+    p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
+    p.add_argument("--policy", required=True, metavar="POLICY",
+                   help="distance, random, exact or beam")
+    p.add_argument("--episodes", type=int, default=None, metavar="K",
+                   help="episodes to average (default: 1000 for random, 1 otherwise)")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="seed of the first episode; episode k uses S + k")
+    p.add_argument("--json", action="store_true",
+                   help="print {policy, sum_aoi_mean, sum_aoi_std, episodes} as JSON")
+    p.set_defaults(func=cmd_eval)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "episodes", None) is not None and args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+    try:
+        return args.func(args)
+    except _user_errors() as exc:
+        print(f"planner: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("planner: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `planner scenarios | head`: the reader left, nothing to report
+        sys.stdout = open(os.devnull, "w")
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

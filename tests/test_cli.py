@@ -1,0 +1,109 @@
+"""The `planner` CLI: JSON outputs, and one clear line with exit 2 for every user mistake."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from planner.cli import main
+from twin.scenario import PRESETS
+
+# paper-2's optimal route (MODEL.md): north to y = 8, node 1 from (2, 8), node 2 from (8, 8), L_f.
+PAPER_2_OPTIMUM = ([["N", 0]] * 3 + [["E", 0]] * 2 + [["E", 1]] + [["E", 0]] * 5 + [["S", 2]]
+                   + [["S", 0]] * 2 + [["E", 0]] * 2)
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def actions_file(tmp_path, pairs):
+    path = tmp_path / "actions.json"
+    path.write_text(json.dumps(pairs))
+    return str(path)
+
+
+def test_scenarios_lists_every_preset(capsys):
+    code, out, _ = run(capsys, "scenarios", "--json")
+    assert code == 0
+    assert [row["name"] for row in json.loads(out)] == list(PRESETS)
+
+
+def test_scenarios_name_prints_yaml_that_loads_back(capsys):
+    code, out, _ = run(capsys, "scenarios", "paper-4-tau30")
+    assert code == 0
+    assert yaml.safe_load(out) == PRESETS["paper-4-tau30"].to_dict()
+
+
+def test_simulate_the_paper_2_optimum_gives_82(capsys, tmp_path):
+    code, out, _ = run(capsys, "simulate", "paper-2", "--actions",
+                       actions_file(tmp_path, PAPER_2_OPTIMUM), "--json")
+    assert code == 0
+    result = json.loads(out)
+    assert result["sum_aoi"] == 82
+    assert len(result["slots"]) == 16
+    first, sixth = result["slots"][0], result["slots"][5]
+    assert first == {"slot": 1, "cell": [0, 5], "aoi": [1, 1], "battery": [5, 5], "slack": 6,
+                     "action": ["N", 0], "cost": 1.0}
+    assert sixth["cell"] == [2, 8] and sixth["action"] == ["E", 1]
+    assert result["slots"][6]["battery"] == [0, 5]  # e_T = 1 + 0 + 2^2 = 5 quanta from (2, 8)
+    assert result["slots"][6]["aoi"] == [1, 7]
+
+
+def test_simulate_fills_the_slots_after_arrival(capsys, tmp_path):
+    pairs = [["E", 0]] * 10  # straight to L_f, arriving at slot 11 of 16
+    code, out, _ = run(capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, pairs),
+                       "--json")
+    assert code == 0
+    result = json.loads(out)
+    assert [s["action"] for s in result["slots"][10:]] == [["I", 0]] * 6
+    assert result["sum_aoi"] == sum(range(1, 17))
+
+
+def test_simulate_prints_a_trace_table(capsys, tmp_path):
+    code, out, _ = run(capsys, "simulate", "paper-2", "--actions",
+                       actions_file(tmp_path, PAPER_2_OPTIMUM))
+    assert code == 0
+    assert out.splitlines()[-1] == "sum-AoI G = 82  (final cell (10, 5))"
+
+
+@pytest.mark.parametrize("pairs, message", [
+    ([["I", 0]] * 7, "slot 7: move I to [0, 5] leaves 10 cells to the final cell [10, 5] with "
+                     "only 9 slots left"),
+    ([["E", 1]], "slot 1: node 1 needs 30 quanta to send from the UAV's cell [0, 5] but has 5"),
+    ([["X", 0]], "entry 0 (slot 1): move 'X' is not one of N S E W I"),
+    ([["E", 3]], "entry 0 (slot 1): node 3 is not an integer in 0..2"),
+    ({"E": 0}, "expected a JSON list of [move, node] pairs"),
+    ([["E", 0]] * 3, "slot 4: the actions end here, but the UAV is at [3, 5]"),
+])
+def test_simulate_refuses_bad_actions_with_exit_2(capsys, tmp_path, pairs, message):
+    code, out, err = run(capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, pairs))
+    assert code == 2
+    assert out == ""
+    assert message in err
+    assert err.startswith("planner: error: ") and err.count("\n") == 1
+
+
+def test_unknown_scenario_is_one_line_and_exit_2(capsys, tmp_path):
+    code, _, err = run(capsys, "simulate", "nowhere.yaml", "--actions",
+                       actions_file(tmp_path, []))
+    assert code == 2
+    assert err == ("planner: error: nowhere.yaml: not a preset name and no such file "
+                   "(`planner scenarios` lists the presets)\n")
+
+
+def test_missing_actions_file_is_one_line_and_exit_2(capsys, tmp_path):
+    code, _, err = run(capsys, "simulate", "paper-2", "--actions", str(tmp_path / "none.json"))
+    assert code == 2
+    assert "none.json: cannot be read: No such file or directory" in err
+
+
+def test_console_script_runs_in_a_fresh_process():
+    result = subprocess.run([sys.executable, "-m", "planner.cli", "scenarios", "paper-1-y5"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0
+    assert yaml.safe_load(result.stdout)["nodes"][0]["cell"] == [5, 5]
