@@ -27,9 +27,25 @@ USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, ScenarioError, Infea
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
+    from planner.recorder import RecorderError
     from planner.simulate import ActionsFileError
-    return USER_ERRORS + (ActionsFileError,)
+    return USER_ERRORS + (ActionsFileError, RecorderError)
 
+
+def _add_recording_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rrd", metavar="FILE", default=None,
+                   help="write a rerun recording (map, AoI, battery, events over a slot timeline)")
+    p.add_argument("--spawn", action="store_true",
+                   help="open a rerun viewer on the recording (needs a display)")
+
+
+def _record_episode(args, model: Model, actions: list[int], policy: str) -> None:
+    if not (args.rrd or args.spawn):
+        return
+    from planner.recorder import record_trace
+    actions = model.complete(actions)
+    states, costs = model.rollout(actions)
+    record_trace(args.rrd, model, states, actions, costs, policy=policy, spawn=args.spawn)
 
 SCENARIO_HELP = ("a preset name (`planner scenarios` lists them) or a path to a scenario YAML file")
 
@@ -65,7 +81,9 @@ def cmd_scenarios(args) -> int:
 def cmd_simulate(args) -> int:
     from planner.simulate import read_actions_file, simulate
     model = Model(load_scenario(args.scenario))
-    trace = simulate(model, read_actions_file(model, args.actions))
+    actions = read_actions_file(model, args.actions)
+    trace = simulate(model, actions)
+    _record_episode(args, model, actions, policy="simulate " + str(args.actions))
     if args.json:
         _print_json({"sum_aoi": trace.sum_aoi, "slots": [r.__dict__ for r in trace.slots]})
         return 0
@@ -126,6 +144,9 @@ def cmd_eval(args) -> int:
                       progress=(lambda k, n: bar.update(1)) if bar else None)
     if bar:
         bar.close()
+    if args.rrd or args.spawn:  # the first episode, replayed with its seed
+        from planner.policies import run_episode
+        _record_episode(args, model, run_episode(model, policy, seed=args.seed)[1], policy.name)
     if args.json:
         _print_json(result.to_json())
         return 0
@@ -168,6 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
                         'N S E W I, node 0 for none or 1..M. After arrival at the final cell the '
                         'list may stop: (I, 0) fills the remaining slots.')
     p.add_argument("--json", action="store_true", help="print {sum_aoi, slots} as JSON")
+    _add_recording_arguments(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("solve", help="the exact optimum (or a beam search bound) of a scenario",
@@ -195,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seed of the first episode; episode k uses S + k")
     p.add_argument("--json", action="store_true",
                    help="print {policy, sum_aoi_mean, sum_aoi_std, episodes} as JSON")
+    _add_recording_arguments(p)
     p.set_defaults(func=cmd_eval)
     return parser
 
