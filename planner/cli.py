@@ -16,6 +16,7 @@ from twin.model import InfeasibleAction, Model
 from twin.scenario import PRESETS, ScenarioError, load_scenario
 
 EXIT_USAGE = 2
+EXIT_FLIGHT = 1
 
 
 class UsageError(Exception):
@@ -27,9 +28,19 @@ USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, ScenarioError, Infea
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
+    from mission.wpl import WplError
     from planner.recorder import RecorderError
     from planner.simulate import ActionsFileError
-    return USER_ERRORS + (ActionsFileError, RecorderError)
+    from twin.vehicle import VehicleError
+    return USER_ERRORS + (ActionsFileError, RecorderError, VehicleError, WplError)
+
+
+def _flight_errors() -> tuple[type[BaseException], ...]:
+    """A flight that could not be flown or finished: reported in one line, exit 1."""
+    from mission.control import CommandRefused, LinkError
+    from mission.protocol import MissionError
+    from planner.fly import FlightError
+    return (LinkError, CommandRefused, MissionError, FlightError)
 
 
 def _add_recording_arguments(p: argparse.ArgumentParser) -> None:
@@ -156,6 +167,87 @@ def cmd_eval(args) -> int:
     return 0
 
 
+# --- sitl, fly, plan -----------------------------------------------------------------------------
+
+def cmd_sitl(args) -> int:
+    from twin.vehicle import run_vehicle
+    if args.scenario:
+        scenario = load_scenario(args.scenario)
+        print(f"scenario {scenario.name}: a planner anchors its {scenario.grid_size} x "
+              f"{scenario.grid_size} grid of {scenario.cell_size_m:g} m cells with the start cell "
+              f"{list(scenario.start)} at this vehicle's home")
+    run_vehicle(args.listen, args.speedup, prearm_failure=args.prearm_failure,
+                schedule_supported=not args.no_schedule)
+    return 0
+
+
+def cmd_fly(args) -> int:
+    from contextlib import ExitStack
+
+    from mission.control import GroundLink
+    from planner.fly import FlightOptions, fly
+    if not args.twin:
+        raise UsageError("ground-node state (AoI, batteries) comes only from the twin for now: "
+                         "add --twin")
+    model = Model(load_scenario(args.scenario))
+    policy = make_cli_policy(args.policy, model)
+    log = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else \
+        (lambda line: print(line, flush=True))
+    with ExitStack() as stack:
+        url = args.connect
+        if url is None:
+            from twin.vehicle import EmbeddedVehicle
+            vehicle = stack.enter_context(EmbeddedVehicle("udp:127.0.0.1:0", speedup=args.speedup))
+            url = f"udpout:127.0.0.1:{vehicle.port}"
+            log(f"-- Embedded vehicle (ArduCopter conventions) on {vehicle.url}, "
+                f"speed-up {args.speedup:g}x")
+        link = stack.enter_context(GroundLink.connect(url, timeout_s=args.timeout))
+        recorder = None
+        if args.rrd or args.spawn:
+            from planner.recorder import Recorder
+            recorder = stack.enter_context(Recorder(model, path=args.rrd, spawn=args.spawn,
+                                                    policy=policy.name))
+        options = FlightOptions(mode=args.mode, speedup_hint=args.speedup)
+        summary = fly(model, policy, link, options, seed=args.seed, recorder=recorder, log=log)
+    if args.json:
+        _print_json(summary.to_json())
+        return 0
+    late = ", ".join(map(str, summary.late_slots)) or "none"
+    print(f"flown G = {_fmt(summary.sum_aoi)} (the twin predicted {_fmt(summary.predicted_sum_aoi)} "
+          f"for policy {policy.name}); late slots: {late}; mission time "
+          f"{summary.mission_seconds:.1f} s")
+    return 0
+
+
+def cmd_plan(args) -> int:
+    from mission.items import build_mission
+    from mission.wpl import write_wpl
+    from planner.fly import grid_origin
+    from planner.policies import run_episode
+    model = Model(load_scenario(args.scenario))
+    policy = make_cli_policy(args.policy, model)
+    sum_aoi, actions = run_episode(model, policy, seed=args.seed)
+    states, _ = model.rollout(actions)
+    arrival = next((k for k, st in enumerate(states) if model.arrived(st)), model.tau)
+    origin = grid_origin(model.scenario, args.home)
+    items = build_mission([st.cell for st in states[: arrival + 1]],
+                          [model.decode_action(a)[1] for a in actions[:arrival]],
+                          model.scenario.cell_size_m, model.scenario.height_m, origin)
+    write_wpl(args.out, items)
+    print(f"{args.out}: {len(items)} mission items, {arrival} slots, policy {policy.name}, "
+          f"planned G = {_fmt(sum_aoi)}")
+    return 0
+
+
+def _home(text: str):
+    from mission.geo import GeoOrigin
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT_AMSL_M, got {text!r}") from None
+    return GeoOrigin(lat, lon, alt)
+
+
 # --- parser ---------------------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
@@ -219,6 +311,72 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print {policy, sum_aoi_mean, sum_aoi_std, episodes} as JSON")
     _add_recording_arguments(p)
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("sitl", help="run the embedded MAVLink vehicle (ArduCopter conventions)",
+                       description="A simulated quadrotor speaking MAVLink as ArduCopter SITL does "
+                                   "(modes, arming, take-off, GUIDED, missions in AUTO, telemetry), "
+                                   "for any ground station. Ctrl-C stops it.")
+    p.add_argument("scenario", nargs="?", metavar="SCENARIO", help=SCENARIO_HELP + " (optional)")
+    p.add_argument("--listen", default="tcp:127.0.0.1:5760", metavar="URL",
+                   help="tcp:HOST:PORT serves TCP as SITL does on 5760 (default "
+                        "tcp:127.0.0.1:5760); udp:HOST:PORT listens on UDP and answers whoever "
+                        "talks to it; udpout:HOST:PORT sends to a ground station listening there")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="X",
+                   help="simulated time runs X times faster than wall time (default 1)")
+    p.add_argument("--prearm-failure", default=None, metavar="TEXT",
+                   help='refuse to arm with "PreArm: TEXT" (to test a ground station)')
+    p.add_argument("--no-schedule", action="store_true",
+                   help="answer the schedule command MAV_CMD_USER_1 UNSUPPORTED, as stock "
+                        "ArduPilot does")
+    p.set_defaults(func=cmd_sitl)
+
+    p = sub.add_parser("fly", help="fly a policy online over MAVLink, the twin validating each slot",
+                       description="Each slot, the policy's action in the twin's state becomes "
+                                   "MAVLink commands to the vehicle (guided: a reposition to the "
+                                   "next cell plus the schedule command; mission: the whole plan "
+                                   "uploaded and flown in AUTO); the twin advances with the "
+                                   "vehicle's reported position. Without --connect it flies the "
+                                   "embedded vehicle. The grid is placed with the start cell at "
+                                   "the vehicle's home.")
+    p.add_argument("scenario", nargs="?", default="paper-2", metavar="SCENARIO",
+                   help=SCENARIO_HELP + " (default paper-2)")
+    p.add_argument("--twin", action="store_true",
+                   help="take the ground nodes' AoI and batteries from the twin (required for now)")
+    p.add_argument("--connect", default=None, metavar="URL",
+                   help="fly a SITL there instead of the embedded vehicle: tcp:HOST:PORT "
+                        "connects (ArduPilot SITL: tcp:127.0.0.1:5760), udpin:HOST:PORT listens "
+                        "(MAVProxy's output, 14550), udpout:HOST:PORT sends first")
+    p.add_argument("--policy", default="exact", metavar="POLICY",
+                   help="distance, random, exact (default) or beam")
+    p.add_argument("--mode", choices=["guided", "mission"], default="guided",
+                   help="guided (default): decide slot by slot; mission: upload the whole plan "
+                        "and fly it in AUTO")
+    p.add_argument("--speedup", type=float, default=20.0, metavar="X",
+                   help="the embedded vehicle's time speed-up (default 20); with --connect, the "
+                        "SITL's own speed-up, used to scale the slot timeouts")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
+                   help="wait this long for the vehicle's heartbeat (default 10)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary {sum_aoi, predicted_sum_aoi, late_slots, "
+                        "mission_seconds, route} as JSON (progress goes to stderr)")
+    _add_recording_arguments(p)
+    p.set_defaults(func=cmd_fly)
+
+    p = sub.add_parser("plan", help="write the planned mission as a QGC WPL 110 file",
+                       description="Plan the episode in the twin and write it as a mission that "
+                                   "QGroundControl, Mission Planner and MAVProxy load: home, "
+                                   "take-off, a waypoint per slot, the schedule as "
+                                   "MAV_CMD_DO_SEND_SCRIPT_MESSAGE (217) items, land.")
+    p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
+    p.add_argument("--policy", default="exact", metavar="POLICY",
+                   help="distance, random, exact (default) or beam")
+    p.add_argument("--out", required=True, metavar="FILE.waypoints", help="the file to write")
+    p.add_argument("--home", type=_home, default=None, metavar="LAT,LON,ALT",
+                   help="the vehicle's home, where the start cell is placed (default: ArduPilot "
+                        "SITL's CMAC, -35.363261,149.165230,584)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
+    p.set_defaults(func=cmd_plan)
     return parser
 
 
@@ -232,6 +390,9 @@ def main(argv: list[str] | None = None) -> int:
     except _user_errors() as exc:
         print(f"planner: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except _flight_errors() as exc:
+        print(f"planner: flight failed: {exc}", file=sys.stderr)
+        return EXIT_FLIGHT
     except KeyboardInterrupt:
         print("planner: interrupted", file=sys.stderr)
         return 130

@@ -679,7 +679,8 @@ def test_change_speed_command_sets_the_cruise_speed(ground, udp_vehicle):
 
 
 def test_armed_on_the_ground_disarms_after_the_delay():
-    with EmbeddedVehicle("udp:127.0.0.1:0", speedup=20.0, disarm_delay_s=2.0) as vehicle:
+    with EmbeddedVehicle("udp:127.0.0.1:0", speedup=20.0, disarm_delay_s=2.0,
+                         disarm_min_wall_s=0.0) as vehicle:
         ground = Ground(vehicle.url)
         assert ground.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
         before_s = vehicle.snapshot().time_s
@@ -693,6 +694,20 @@ def test_armed_on_the_ground_disarms_after_the_delay():
         first_disarmed_s = min(s.time_s for s in snapshots if not s.armed)
         assert first_disarmed_s >= before_s + 2.0
         assert last_armed_s < after_s + 2.0 + vehicle_module.PHYSICS_STEP_S
+        ground.close()
+
+
+def test_auto_disarm_waits_at_least_the_wall_time_floor():
+    with EmbeddedVehicle("udp:127.0.0.1:0", speedup=100.0, disarm_delay_s=1.0,
+                         disarm_min_wall_s=1.0) as vehicle:
+        ground = Ground(vehicle.url)
+        assert ground.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
+        assert ground.arm() == mavlink.MAV_RESULT_ACCEPTED
+        armed_wall_s = time.monotonic()
+        while vehicle.snapshot().armed and time.monotonic() < armed_wall_s + 5.0:
+            time.sleep(0.01)
+        assert not vehicle.snapshot().armed
+        assert time.monotonic() - armed_wall_s >= 1.0  # 1 s simulated is 10 ms at 100x
         ground.close()
 
 

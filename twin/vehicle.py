@@ -468,7 +468,8 @@ class EmbeddedVehicle:
     `schedule_supported=False` MAV_CMD_USER_1 is answered UNSUPPORTED, as stock ArduPilot does.
     With `mission_request_int=False` uploads are driven with the older MISSION_REQUEST.
     `disarm_delay_s` (DISARM_DELAY, simulated seconds; 0 never) disarms a vehicle left armed on the
-    ground. `on_schedule` is called on the vehicle's thread for every schedule command executed.
+    ground, but never sooner than `disarm_min_wall_s` of wall time: a ground station whose lost
+    acknowledgement costs a 1.5 s retry can still take off at a high speed-up. `on_schedule` is called on the vehicle's thread for every schedule command executed.
     """
 
     def __init__(
@@ -488,6 +489,7 @@ class EmbeddedVehicle:
         schedule_supported: bool = True,
         mission_request_int: bool = True,
         disarm_delay_s: float = 10.0,
+        disarm_min_wall_s: float = 2.0,
         max_rate_hz: float = 50.0,
         system_id: int = 1,
         on_schedule: Callable[[ScheduleEvent], None] | None = None,
@@ -519,6 +521,7 @@ class EmbeddedVehicle:
         self.schedule_supported = schedule_supported
         self.mission_request_int = mission_request_int
         self.disarm_delay_s = disarm_delay_s
+        self.disarm_min_wall_s = disarm_min_wall_s
         self.max_rate_hz = max_rate_hz
         self.system_id = system_id
         self.on_schedule = on_schedule
@@ -539,6 +542,7 @@ class EmbeddedVehicle:
         self._armed = False
         self._landed = True
         self._on_ground_since_s = 0.0
+        self._on_ground_since_wall_s = 0.0
         self._flight_time_s = 0.0
         self._home = (0.0, 0.0)
         self._legs: list[_Leg] = []
@@ -741,7 +745,9 @@ class EmbeddedVehicle:
         if self._mode == AUTO and self._mission_state == "running" and self._armed:
             self._run_mission()
         waited_s = self._time_s - self._on_ground_since_s
-        if self._armed and self._landed and self.disarm_delay_s > 0.0 and waited_s >= self.disarm_delay_s:
+        waited_wall_s = time.monotonic() - self._on_ground_since_wall_s
+        if (self._armed and self._landed and self.disarm_delay_s > 0.0 and waited_s >= self.disarm_delay_s
+                and waited_wall_s >= self.disarm_min_wall_s):
             self._disarm()  # DISARM_DELAY: armed on the ground without taking off
 
     def _follow_legs(self) -> None:
@@ -765,6 +771,7 @@ class EmbeddedVehicle:
         self._legs = []
         self._body = PointMass(self._body.east_m, self._body.north_m, 0.0)
         self._on_ground_since_s = self._time_s
+        self._on_ground_since_wall_s = time.monotonic()
 
     def _hold(self) -> None:
         """Brake to the stopping point and hold there (LOITER, BRAKE, GUIDED entry)."""
@@ -798,6 +805,7 @@ class EmbeddedVehicle:
             return mavlink.MAV_RESULT_FAILED
         self._armed = True
         self._on_ground_since_s = self._time_s
+        self._on_ground_since_wall_s = time.monotonic()
         self._home = (self._body.east_m, self._body.north_m)  # home is set where the vehicle arms
         if not self._items:
             self._items = [self._home_item()]
