@@ -157,7 +157,7 @@ def build_mission(route_cells: list[tuple[int, int]], schedule: list[int], cell_
 
     `route_cells` is L_u(1) .. L_u(tau + 1) and `schedule[n - 1]` the node scheduled in slot n
     (0: nobody). From a twin rollout: the cells of the states s(1) .. s(tau + 1), and the node part
-    `action % (M + 1)` of each action. Layout: home at the origin (seq 0, overwritten by ArduPilot;
+    `action % (M + 1)` of each action. Layout: home at L_u(1) (seq 0, overwritten by ArduPilot;
     leave it out with `home=False` for PX4), take off, then per slot n a waypoint at L_u(n)
     followed by that slot's `ScheduleUpdate` (a DO command after a NAV item runs when the vehicle
     reaches it, and the update is sent from L_u(n), before the move), then land at L_u(tau + 1).
@@ -166,8 +166,8 @@ def build_mission(route_cells: list[tuple[int, int]], schedule: list[int], cell_
         raise ValueError(f"a route of tau + 1 cells needs a schedule of tau slots: got "
                          f"{len(route_cells)} cells and {len(schedule)} slots")
     commands: list[MissionCommand] = []
-    if home:
-        commands.append(Waypoint(origin.lat_deg, origin.lon_deg, 0.0))
+    if home:  # the vehicle's home is where the route starts
+        commands.append(Waypoint(*cell_to_geodetic(route_cells[0], cell_size_m, origin), 0.0))
     commands.append(Takeoff(height_m))
     for slot, (cell, node) in enumerate(zip(route_cells, schedule), start=1):
         if node < 0:

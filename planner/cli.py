@@ -220,22 +220,16 @@ def cmd_fly(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    from mission.items import build_mission
     from mission.wpl import write_wpl
-    from planner.fly import grid_origin
+    from planner.fly import grid_origin, plan_mission
     from planner.policies import run_episode
     model = Model(load_scenario(args.scenario))
     policy = make_cli_policy(args.policy, model)
     sum_aoi, actions = run_episode(model, policy, seed=args.seed)
-    states, _ = model.rollout(actions)
-    arrival = next((k for k, st in enumerate(states) if model.arrived(st)), model.tau)
-    origin = grid_origin(model.scenario, args.home)
-    items = build_mission([st.cell for st in states[: arrival + 1]],
-                          [model.decode_action(a)[1] for a in actions[:arrival]],
-                          model.scenario.cell_size_m, model.scenario.height_m, origin)
-    write_wpl(args.out, items)
-    print(f"{args.out}: {len(items)} mission items, {arrival} slots, policy {policy.name}, "
-          f"planned G = {_fmt(sum_aoi)}")
+    mission = plan_mission(model, actions, grid_origin(model.scenario, args.home))
+    write_wpl(args.out, mission.items)
+    print(f"{args.out}: {len(mission.items)} mission items, {mission.slots} slots, policy "
+          f"{policy.name}, planned G = {_fmt(sum_aoi)}")
     return 0
 
 

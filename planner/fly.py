@@ -39,6 +39,27 @@ def grid_origin(scenario, home: GeoOrigin | None = None) -> GeoOrigin:
     return GeoOrigin(float(lat), float(lon), home.alt_amsl_m)
 
 
+@dataclass(frozen=True)
+class PlannedMission:
+    """A twin plan as a mission: the route L_u(1) .. L_u(k+1) up to arrival, its schedule, the items."""
+
+    route: list[tuple[int, int]]
+    schedule: list[int]
+    items: list
+    slots: int  # k: the slots flown; the rest, after arrival at L_f, only age
+
+
+def plan_mission(model: Model, actions: list[int], origin: GeoOrigin) -> PlannedMission:
+    """The mission that flies `actions` (all tau slots) up to the arrival at the final cell."""
+    states, _ = model.rollout(actions)
+    arrival = next((k for k, s in enumerate(states) if model.arrived(s)), model.tau)
+    route = [s.cell for s in states[: arrival + 1]]
+    schedule = [model.decode_action(a)[1] for a in actions[:arrival]]
+    items = build_mission(route, schedule, model.scenario.cell_size_m, model.scenario.height_m,
+                          origin)
+    return PlannedMission(route=route, schedule=schedule, items=items, slots=arrival)
+
+
 class FlightError(Exception):
     """The flight cannot go on: the message says which slot and why."""
 
@@ -338,12 +359,8 @@ class Flight:
     def _fly_mission(self, predicted: float, plan: list[int]) -> FlightSummary:
         model, opts = self.model, self.options
         # upload before arming: a copter armed on the ground disarms itself after DISARM_DELAY
-        planned_states, _ = model.rollout(plan)
-        arrival = next((k for k, s in enumerate(planned_states) if model.arrived(s)), model.tau)
-        route = [s.cell for s in planned_states[: arrival + 1]]
-        schedule = [model.decode_action(a)[1] for a in plan[:arrival]]
-        items = build_mission(route, schedule, self.scenario.cell_size_m, self.scenario.height_m,
-                              self.origin)
+        mission = plan_mission(model, plan, self.origin)
+        route, schedule, items, arrival = mission.route, mission.schedule, mission.items, mission.slots
         self.log(f"-- Uploading the mission: {len(items)} items for {arrival} slots")
         upload_mission(self.link, items, self.link.target_system, self.link.target_component)
         self._event(f"mission uploaded ({len(items)} items)")

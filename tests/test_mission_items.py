@@ -102,7 +102,7 @@ def test_build_mission_lays_out_home_takeoff_slot_waypoints_updates_and_land():
     schedule = [1, 0, 2]
     items = build_mission(route, schedule, 100.0, 100.0, CMAC)
     assert items == [
-        record(0, REL, mavlink.MAV_CMD_NAV_WAYPOINT, x=-353632610, y=1491652300, z=0.0),
+        record(0, REL, mavlink.MAV_CMD_NAV_WAYPOINT, x=-353587548, y=1491652300, z=0.0),  # L_u(1)
         record(1, REL, mavlink.MAV_CMD_NAV_TAKEOFF, z=100.0),
         record(2, REL, mavlink.MAV_CMD_NAV_WAYPOINT, x=-353587548, y=1491652300, z=100.0),
         record(3, mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=1.0, param2=1.0),
