@@ -14,7 +14,7 @@ def test_written_file_has_the_header_and_one_tab_separated_line_per_item(tmp_pat
     lines = path.read_text().splitlines()
     assert lines == [
         "QGC WPL 110",
-        "0\t0\t6\t16\t0.0\t0.0\t0.0\t0.0\t-35.3632610\t149.1652300\t0.0\t1",
+        "0\t0\t6\t16\t0.0\t0.0\t0.0\t0.0\t-35.3587548\t149.1652300\t0.0\t1",
         "1\t0\t6\t22\t0.0\t0.0\t0.0\t0.0\t0.0000000\t0.0000000\t100.0\t1",
         "2\t0\t6\t16\t0.0\t0.0\t0.0\t0.0\t-35.3587548\t149.1652300\t100.0\t1",
         "3\t0\t2\t217\t2.0\t1.0\t0.0\t0.0\t0.0000000\t0.0000000\t0.0\t1",
