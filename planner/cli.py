@@ -12,6 +12,7 @@ import sys
 import time
 from importlib import metadata
 
+from planner.train_args import add_train_arguments
 from twin.model import InfeasibleAction, Model
 from twin.scenario import PRESETS, ScenarioError, load_scenario
 
@@ -30,9 +31,10 @@ USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, ScenarioError, Infea
 def _user_errors() -> tuple[type[BaseException], ...]:
     from mission.wpl import WplError
     from planner.recorder import RecorderError
+    from planner.checkpoint import CheckpointError
     from planner.simulate import ActionsFileError
     from twin.vehicle import VehicleError
-    return USER_ERRORS + (ActionsFileError, RecorderError, VehicleError, WplError)
+    return USER_ERRORS + (ActionsFileError, RecorderError, VehicleError, WplError, CheckpointError)
 
 
 def _flight_errors() -> tuple[type[BaseException], ...]:
@@ -134,7 +136,10 @@ def cmd_solve(args) -> int:
 # --- eval -----------------------------------------------------------------------------------------
 
 def make_cli_policy(name: str, model: Model, **kwargs):
-    """A policy from its CLI name: distance, random, exact, beam."""
+    """A policy from its CLI name: distance, random, exact, beam, dqn (the shipped model), dqn:PATH."""
+    if name == "dqn" or name.startswith("dqn:"):
+        from planner.dqn import make_dqn_policy
+        return make_dqn_policy(name, model.scenario)
     from planner.baselines import make_policy
     try:
         return make_policy(name, **kwargs)
@@ -190,7 +195,7 @@ def cmd_fly(args) -> int:
         raise UsageError("ground-node state (AoI, batteries) comes only from the twin for now: "
                          "add --twin")
     model = Model(load_scenario(args.scenario))
-    policy = make_cli_policy(args.policy, model)
+    policy = make_cli_policy(args.policy or default_fly_policy(model), model)
     log = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else \
         (lambda line: print(line, flush=True))
     with ExitStack() as stack:
@@ -217,6 +222,17 @@ def cmd_fly(args) -> int:
           f"for policy {policy.name}); late slots: {late}; mission time "
           f"{summary.mission_seconds:.1f} s")
     return 0
+
+
+def _cmd_train(args) -> int:
+    from planner.train import cmd_train
+    return cmd_train(args)
+
+
+def default_fly_policy(model: Model) -> str:
+    """dqn where a model is shipped for the scenario, else the exact optimum."""
+    from planner.checkpoint import SHIPPED_DIR
+    return "dqn" if (SHIPPED_DIR / f"{model.scenario.name}.pt").exists() else "exact"
 
 
 def cmd_plan(args) -> int:
@@ -296,7 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run POLICY in the twin and report the mean and spread of G.")
     p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
     p.add_argument("--policy", required=True, metavar="POLICY",
-                   help="distance, random, exact or beam")
+                   help="distance, random, exact, beam, dqn (the model shipped for the scenario) "
+                        "or dqn:PATH (a checkpoint of `planner train`)")
     p.add_argument("--episodes", type=int, default=None, metavar="K",
                    help="episodes to average (default: 1000 for random, 1 otherwise)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
@@ -305,6 +322,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print {policy, sum_aoi_mean, sum_aoi_std, episodes} as JSON")
     _add_recording_arguments(p)
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("train", help="train the DQN planner on a scenario",
+                       description="Deep Q-learning on the batched twin, with action masking, "
+                                   "Double DQN and a target network; greedy evaluation against the "
+                                   "exact optimum (or the beam search bound), checkpoints, CSV "
+                                   "metrics. Ctrl-C saves a resumable checkpoint.")
+    add_train_arguments(p)
+    p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("sitl", help="run the embedded MAVLink vehicle (ArduCopter conventions)",
                        description="A simulated quadrotor speaking MAVLink as ArduCopter SITL does "
@@ -340,8 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly a SITL there instead of the embedded vehicle: tcp:HOST:PORT "
                         "connects (ArduPilot SITL: tcp:127.0.0.1:5760), udpin:HOST:PORT listens "
                         "(MAVProxy's output, 14550), udpout:HOST:PORT sends first")
-    p.add_argument("--policy", default="exact", metavar="POLICY",
-                   help="distance, random, exact (default) or beam")
+    p.add_argument("--policy", default=None, metavar="POLICY",
+                   help="distance, random, exact, beam, dqn or dqn:PATH (default: dqn where a "
+                        "model is shipped for the scenario, else exact)")
     p.add_argument("--mode", choices=["guided", "mission"], default="guided",
                    help="guided (default): decide slot by slot; mission: upload the whole plan "
                         "and fly it in AUTO")

@@ -107,3 +107,9 @@ def test_console_script_runs_in_a_fresh_process():
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0
     assert yaml.safe_load(result.stdout)["nodes"][0]["cell"] == [5, 5]
+
+
+def test_the_train_command_offers_exactly_the_training_presets():
+    from planner.presets import TRAINING_PRESETS
+    from planner.train_args import TRAINING_PRESET_NAMES
+    assert sorted(TRAINING_PRESET_NAMES) == sorted(TRAINING_PRESETS)

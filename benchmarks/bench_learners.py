@@ -1,0 +1,281 @@
+"""Our DQN against Stable-Baselines3's DQN on the same twin, and against the baselines and the beam.
+
+`--mode sb3` (the default): for each scenario (default `paper-1-y5` and `paper-2`) and seed, every learner trains for the same
+budget of environment steps, with the greedy policy's G evaluated every `--eval-interval` steps in
+the scalar twin. Printed per learner: the wall seconds to first reach the exact optimum (median
+over seeds), the final greedy G after the budget (and the best one seen), and the training
+throughput (environment steps and gradient steps per second).
+
+Learners:
+- `ours`: `planner.train.train` with the `default` preset on the batched twin (masked everywhere),
+  run for the whole budget (no stop at the optimum).
+- `sb3-default`: `stable_baselines3.DQN("MlpPolicy", env)` with all its defaults, on one
+  `gymnasium.make("twin/AoI-v0")` env.
+- `sb3-ours`: SB3's DQN with our preset mapped onto its options: net_arch = hidden_sizes,
+  learning_rate, batch_size, buffer_size, learning_starts, gamma, n_steps, epsilon
+  start/end/fraction, gradient clipping, `num_envs` envs in a DummyVecEnv with
+  `num_envs / env_steps_per_gradient_step` gradient steps per vector step, soft target updates
+  once per vector step with the tau that mixes as much as ours does over those gradient steps
+  (SB3 updates its target between rollouts only), and our observation and cost normalisation as
+  gymnasium wrappers. What cannot be mapped: SB3's DQN is not Double DQN, and its n-step sums do
+  not stop at exploring actions.
+
+SB3's DQN has no action masking. Both SB3 learners play through `FeasibleActionWrapper`: an
+infeasible choice is played as the same move scheduling nobody when that is feasible, else as
+the first feasible action; their greedy G is measured through the same wrapper.
+
+Needs the `bench` extra (`pip install stable-baselines3`). The machine's load moves wall times:
+run it alone and compare learners within one run.
+
+`--mode baselines`: for each scenario, the greedy G of our DQN (default preset, best over the run,
+per seed) against the distance-based policy, the random walk (mean over 1000 episodes) and the
+best known bound (exact optimum within 5 s, else beam search): how far below each baseline it is,
+and its gap to the bound. Default scenarios: every instance of the paper's scenarios 3, 4 and 5.
+
+    python benchmarks/bench_learners.py [--scenarios paper-1-y5,paper-2] [--seeds 5]
+        [--steps paper-1-y5=50000,paper-2=200000] [--learners ours,sb3-default,sb3-ours]
+    python benchmarks/bench_learners.py --mode baselines [--scenarios ...] [--seeds 1]
+        [--steps NAME=N,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import twin  # noqa: E402  registers twin/AoI-v0
+from planner.presets import preset_config  # noqa: E402
+from planner.train import best_known_bound, same_g, train  # noqa: E402
+from twin.env import observation_space  # noqa: E402
+from twin.model import Model  # noqa: E402
+from twin.scenario import PRESETS, load_scenario  # noqa: E402
+
+DEFAULT_STEPS = {"paper-1-y5": 50_000, "paper-2": 200_000}
+LEARNERS = ("ours", "sb3-default", "sb3-ours")
+
+
+class FeasibleActionWrapper(gymnasium.Wrapper):
+    """Plays an infeasible action as (same move, nobody) if feasible, else the first feasible one."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.num_nodes = env.unwrapped.model.num_nodes
+        self.mask = None
+        self.played: list[int] = []
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.mask = info["action_mask"]
+        self.played = []
+        return obs, info
+
+    def feasible(self, action: int) -> int:
+        if self.mask[action]:
+            return action
+        move_alone = (action // (self.num_nodes + 1)) * (self.num_nodes + 1)
+        return move_alone if self.mask[move_alone] else int(np.flatnonzero(self.mask)[0])
+
+    def step(self, action):
+        action = self.feasible(int(action))
+        self.played.append(action)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.mask = info["action_mask"]
+        return obs, reward, terminated, truncated, info
+
+
+def make_env(name: str, normalize: bool, cost_unit: float):
+    """twin/AoI-v0 behind the feasibility wrapper; with our normalisations if `normalize`."""
+    env = FeasibleActionWrapper(gymnasium.make(twin.ENV_ID, scenario=name))
+    if normalize:
+        model = env.unwrapped.model
+        high = np.maximum(observation_space(model).high, 1.0)
+        space = gymnasium.spaces.Box(observation_space(model).low / high, np.ones_like(high),
+                                     dtype=np.float32)
+        env = gymnasium.wrappers.TransformObservation(env, lambda o: (o / high).astype(np.float32),
+                                                      space)
+        env = gymnasium.wrappers.TransformReward(env, lambda r: r / cost_unit)
+    return env
+
+
+def sb3_greedy_g(agent, env, model: Model) -> float:
+    """G of SB3's greedy policy, one episode through the feasibility wrapper."""
+    obs, _ = env.reset()
+    terminated = False
+    while not terminated:
+        action, _ = agent.predict(obs, deterministic=True)
+        obs, _, terminated, _, _ = env.step(int(action))
+    inner = env
+    while not isinstance(inner, FeasibleActionWrapper):
+        inner = inner.env
+    return model.sum_aoi(model.complete(inner.played))
+
+
+def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int,
+            optimum: float) -> dict:
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    model = Model(load_scenario(name))
+    ours = preset_config("default", model.scenario)
+    cost_unit = float(np.dot(model.weights, model.aoi_max))
+    normalize = variant == "sb3-ours"
+    eval_env = make_env(name, normalize, cost_unit)
+    if normalize:
+        n = ours.num_envs
+        gradient_steps = max(1, n // ours.env_steps_per_gradient_step)
+        env = DummyVecEnv([lambda: make_env(name, True, cost_unit) for _ in range(n)])
+        agent = DQN("MlpPolicy", env, seed=seed, policy_kwargs={"net_arch": list(ours.hidden_sizes)},
+                    learning_rate=ours.learning_rate, batch_size=ours.batch_size,
+                    buffer_size=ours.buffer_size, learning_starts=ours.learning_starts,
+                    gamma=ours.gamma, n_steps=ours.n_step, train_freq=1,
+                    gradient_steps=gradient_steps, target_update_interval=n,
+                    tau=1.0 - (1.0 - ours.target_tau) ** gradient_steps,
+                    exploration_initial_eps=ours.epsilon_start,
+                    exploration_final_eps=ours.epsilon_end,
+                    exploration_fraction=ours.exploration_fraction,
+                    max_grad_norm=ours.max_grad_norm or math.inf, device="cpu")
+    else:
+        agent = DQN("MlpPolicy", make_env(name, False, cost_unit), seed=seed, device="cpu")
+
+    class Greedy(BaseCallback):
+        def _on_training_start(self):
+            self.started = time.perf_counter()
+            self.next_eval = eval_interval
+            self.first = None
+            self.last = self.best = math.inf
+            self.eval_s = 0.0
+
+        def _on_step(self):
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += eval_interval
+                self.last = sb3_greedy_g(self.model, eval_env, model)
+                self.best = min(self.best, self.last)
+                if self.first is None and same_g(self.last, optimum):
+                    self.first = time.perf_counter() - self.started
+            return True
+
+    callback = Greedy()
+    torch.set_num_threads(1)
+    agent.learn(total_timesteps=steps, callback=callback)
+    seconds = time.perf_counter() - callback.started
+    last = sb3_greedy_g(agent, eval_env, model)
+    return {"first_s": callback.first, "final_g": last, "best_g": min(callback.best, last),
+            "env_sps": agent.num_timesteps / seconds, "grad_sps": agent._n_updates / seconds}
+
+
+def run_ours(name: str, steps: int, seed: int, eval_interval: int, optimum: float) -> dict:
+    scenario = load_scenario(name)
+    config = replace(preset_config("default", scenario), total_steps=steps,
+                     eval_interval=eval_interval, stop_at_optimum=False)
+    with tempfile.TemporaryDirectory() as out:
+        result = train(scenario, seed=seed, out_dir=out, progress=False, config=config,
+                       bound=(optimum, True))
+        rows = (Path(out) / "metrics.csv").read_text().splitlines()
+    final_g = float(rows[-1].split(",")[5])
+    return {"first_s": result.seconds_to_bound, "final_g": final_g, "best_g": result.sum_aoi,
+            "env_sps": result.env_steps_per_s, "grad_sps": result.gradient_steps_per_s}
+
+
+def summary(runs: list[dict]) -> str:
+    firsts = [r["first_s"] for r in runs]
+    reached = [t for t in firsts if t is not None]
+    median = statistics.median([t if t is not None else math.inf for t in firsts])
+    median_text = f"{median:7.1f} s" if math.isfinite(median) else "    never"
+    finals = " ".join(f"{r['final_g']:g}" for r in runs)
+    bests = " ".join(f"{r['best_g']:g}" for r in runs)
+    env_sps = statistics.median(r["env_sps"] for r in runs)
+    grad_sps = statistics.median(r["grad_sps"] for r in runs)
+    return (f"to optimum {median_text} (reached {len(reached)}/{len(runs)}: "
+            f"{' '.join(f'{t:.1f}' for t in reached)})  final G [{finals}]  best G [{bests}]  "
+            f"{env_sps:,.0f} env steps/s  {grad_sps:,.0f} gradient steps/s")
+
+
+def versus_baselines(names: list[str], seeds: int, budgets: dict[str, int]) -> None:
+    """Our DQN's G against the distance-based and random-walk policies and the best known bound."""
+    from planner.baselines import make_policy
+    from planner.evaluate import evaluate
+    print(f"{'scenario':<16} {'bound':>9} {'distance':>9} {'random':>9} {'dqn':>9}  "
+          f"{'vs distance':>11} {'vs random':>9} {'gap to bound':>12}  steps, seconds")
+    for name in names:
+        scenario = load_scenario(name)
+        model = Model(scenario)
+        bound, optimal = best_known_bound(model)
+        distance = evaluate(model, make_policy("distance"), 1).sum_aoi_mean
+        random_walk = evaluate(model, make_policy("random"), 1000).sum_aoi_mean
+        for seed in range(seeds):
+            config = preset_config("default", scenario)
+            if name in budgets:
+                config = replace(config, total_steps=budgets[name])
+            with tempfile.TemporaryDirectory() as out:
+                result = train(scenario, seed=seed, out_dir=out, progress=False, config=config,
+                               bound=(bound, optimal))
+            g = result.sum_aoi
+            print(f"{name:<16} {bound:>9.2f}{'*' if optimal else ' '}{distance:>9.2f} "
+                  f"{random_walk:>9.2f} {g:>9.2f}  {100 * (1 - g / distance):>10.1f}% "
+                  f"{100 * (1 - g / random_walk):>8.1f}% {100 * (g / bound - 1):>11.1f}%  "
+                  f"{result.env_steps}, {result.train_seconds:.0f} s (seed {seed})", flush=True)
+    print("* proved optimal; otherwise the beam search's G. 'vs': how far below the baseline.")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--mode", choices=["sb3", "baselines"], default="sb3")
+    parser.add_argument("--scenarios", default=None,
+                        help="comma-separated (default: paper-1-y5,paper-2 for sb3, the paper's "
+                             "scenarios 3, 4 and 5 for baselines)")
+    parser.add_argument("--seeds", type=int, default=None, help="default: 5 for sb3, 1 for baselines")
+    parser.add_argument("--steps", default=None,
+                        help="per-scenario step budget, NAME=N,... (sb3 default: "
+                             + ",".join(f"{k}={v}" for k, v in DEFAULT_STEPS.items())
+                             + ", others 200000; baselines default: the preset's)")
+    parser.add_argument("--eval-interval", type=int, default=2_000, metavar="STEPS")
+    parser.add_argument("--learners", default=",".join(LEARNERS))
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)  # as our preset: small networks run fastest on one thread
+    budgets = {k: int(v) for k, v in (item.split("=") for item in (args.steps or "").split(",")
+                                      if item)}
+    if args.mode == "baselines":
+        names = (args.scenarios.split(",") if args.scenarios else
+                 [n for n in PRESETS if n.startswith(("paper-3-", "paper-4-", "paper-5-"))])
+        versus_baselines(names, args.seeds or 1, budgets)
+        return 0
+    budgets = budgets or dict(DEFAULT_STEPS)
+    args.scenarios = args.scenarios or "paper-1-y5,paper-2"
+    args.seeds = args.seeds or 5
+    learners = args.learners.split(",")
+    unknown = set(learners) - set(LEARNERS)
+    if unknown:
+        parser.error(f"unknown learners {sorted(unknown)}; known: {', '.join(LEARNERS)}")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; "
+          f"{args.seeds} seeds; greedy G every {args.eval_interval} env steps")
+    for name in args.scenarios.split(","):
+        optimum, optimal = best_known_bound(Model(load_scenario(name)))
+        steps = budgets.get(name, 200_000)
+        print(f"\n{name}: optimum G = {optimum:g}{'' if optimal else ' (beam, not proved)'}; "
+              f"budget {steps} env steps")
+        for learner in learners:
+            runs = []
+            for seed in range(args.seeds):
+                if learner == "ours":
+                    runs.append(run_ours(name, steps, seed, args.eval_interval, optimum))
+                else:
+                    runs.append(run_sb3(name, learner, steps, seed, args.eval_interval, optimum))
+            print(f"  {learner:<12} {summary(runs)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

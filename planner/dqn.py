@@ -1,0 +1,405 @@
+"""Deep Q-learning for the twin: the paper's learner (Section III, Algorithm 1), made exact.
+
+A Q-network estimates the cost-to-go Q(s, a) of every action; the UAV takes the feasible action of
+least cost. We minimise cost with gamma = 1 over the finite horizon, as the paper: the slot is part
+of the state (through the slack) and every episode ends by slot tau, so the undiscounted sum is
+finite and nothing follows a terminal step. On top of the paper's learner (replay memory,
+epsilon-greedy exploration, a target network) come Double DQN and action masking wherever an action
+is chosen: the exploring action, the greedy action, and the min over next actions in the target.
+
+`DQNConfig` holds the hyperparameters (named sets in `planner/presets.py`), `td_target` and
+`Learner.update` are the learner's core, `DQNPolicy` plays a trained network in the twin.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import deque
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+import torch
+from torch import nn
+
+from planner.checkpoint import CheckpointError, check_scenario, load_checkpoint, shipped_path
+from twin.env import encode_observation, observation_space
+from twin.model import Model, State
+from twin.scenario import Scenario, load_scenario
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Hyperparameters of one training run; `planner/presets.py` names the tested sets."""
+
+    total_steps: int = 200_000
+    """environment steps (transitions) of the whole run"""
+    num_envs: int = 64
+    """episodes stepped in parallel by the batched environment"""
+    hidden_sizes: tuple[int, ...] = (200,)
+    """units of each fully connected hidden layer (the paper: one layer of 200)"""
+    learning_rate: float = 3e-3
+    """Adam step size when learning starts"""
+    learning_rate_end: float = 3e-3
+    """Adam step size at total_steps, reached linearly (equal to learning_rate: constant)"""
+    batch_size: int = 200
+    """transitions sampled from the replay memory per gradient step"""
+    buffer_size: int = 100_000
+    """replay memory capacity, in transitions"""
+    learning_starts: int = 1_000
+    """transitions collected with random feasible actions before the first gradient step"""
+    env_steps_per_gradient_step: int = 8
+    """transitions collected per gradient step"""
+    gamma: float = 1.0
+    """discount factor; 1 over the finite horizon, as the paper"""
+    n_step: int = 3
+    """slots summed before bootstrapping: the target is n costs plus gamma^n min Q (1: the paper)"""
+    n_step_greedy_only: bool = True
+    """end an n-step sum before a later exploring action, so it follows the greedy policy only"""
+    epsilon_start: float = 0.1
+    """exploration probability when learning starts"""
+    epsilon_end: float = 0.1
+    """exploration probability after the decay"""
+    exploration_fraction: float = 0.0
+    """fraction of total_steps over which epsilon decays linearly (0: epsilon_end throughout)"""
+    target_update_interval: int = 1
+    """gradient steps between target network updates"""
+    target_tau: float = 0.03
+    """weight of the online network in each target update (1: a copy)"""
+    double_dqn: bool = True
+    """choose the next action with the online network, value it with the target network"""
+    normalize_obs: bool = True
+    """divide observations by their known bounds (G - 1, tau, A_max, e_max); the paper: raw"""
+    normalize_cost: bool = True
+    """divide slot costs by the largest slot cost sum_m lambda_m A_max,m; the paper: raw"""
+    huber: bool = True
+    """Huber (smooth L1) loss instead of the squared error"""
+    max_grad_norm: float = 10.0
+    """clip the gradient to this norm (0: no clipping)"""
+    eval_interval: int = 4_000
+    """environment steps between greedy evaluations of G"""
+    checkpoint_interval: int = 100_000
+    """environment steps between resumable checkpoints"""
+    stop_at_optimum: bool = True
+    """stop as soon as the greedy G equals a proven optimum"""
+    torch_threads: int = 1
+    """CPU threads for torch (small networks run fastest on one)"""
+
+    def to_json(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, data: dict) -> DQNConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise CheckpointError(f"unknown hyperparameters {unknown}")
+        values = dict(data)
+        if "hidden_sizes" in values:
+            values["hidden_sizes"] = tuple(values["hidden_sizes"])
+        return cls(**values)
+
+
+def observation_scale(model: Model, normalize: bool) -> np.ndarray:
+    """Per-feature divisors of the observation: its known upper bounds (at least 1), or ones."""
+    high = observation_space(model).high
+    return np.maximum(high, 1.0) if normalize else np.ones_like(high)
+
+
+def cost_unit(model: Model, config: DQNConfig) -> float:
+    """What one unit of Q is worth in G: slot costs are divided by it in training."""
+    return float(np.dot(model.weights, model.aoi_max)) if config.normalize_cost else 1.0
+
+
+class QNetwork(nn.Module):
+    """Observation -> Q(s, a) of every action: the cost-to-go, in cost units."""
+
+    def __init__(self, obs_scale: np.ndarray, num_actions: int, hidden_sizes: tuple[int, ...]):
+        super().__init__()
+        self.register_buffer("obs_scale", torch.as_tensor(obs_scale, dtype=torch.float32))
+        layers: list[nn.Module] = []
+        width = len(obs_scale)
+        for units in hidden_sizes:
+            layers += [nn.Linear(width, units), nn.ReLU()]
+            width = units
+        layers.append(nn.Linear(width, num_actions))
+        self.layers = nn.Sequential(*layers)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.layers(obs / self.obs_scale)
+
+
+def build_network(model: Model, config: DQNConfig) -> QNetwork:
+    return QNetwork(observation_scale(model, config.normalize_obs), model.num_actions,
+                    config.hidden_sizes)
+
+
+def masked_argmin(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The feasible action of least Q in each row (A(s(n)) is never empty before the end)."""
+    return q.masked_fill(~mask, torch.inf).argmin(dim=1)
+
+
+def td_target(online: QNetwork, target: QNetwork, costs: torch.Tensor, next_obs: torch.Tensor,
+              next_mask: torch.Tensor, dones: torch.Tensor, gamma: float | torch.Tensor,
+              double_dqn: bool = True) -> torch.Tensor:
+    """Bellman target of cost minimisation: c + gamma * min over feasible a' of Q(s', a').
+
+    Double DQN: a' is the online network's feasible argmin, valued by the target network; plain
+    DQN takes the target network's feasible min. Masked actions are never chosen. A terminal row
+    (done = 1) has no next term, whatever its next observation and mask hold. `gamma` may be one
+    discount per row (gamma^k after k summed slots).
+    """
+    with torch.no_grad():
+        next_q = target(next_obs)
+        chooser = online(next_obs) if double_dqn else next_q
+        next_action = masked_argmin(chooser, next_mask | dones.bool()[:, None])
+        target_min = next_q.gather(1, next_action[:, None]).squeeze(1)
+        return costs + gamma * target_min * (1 - dones)
+
+
+class ReplayMemory:
+    """Preallocated ring buffer of transitions (s, a, c, s', A(s'), done, gamma^k), on `device`.
+
+    For an n-step transition c is the sum of the k <= n slot costs and s' the state after them.
+    """
+
+    _FIELDS = ("obs", "actions", "costs", "next_obs", "next_mask", "dones", "discounts")
+
+    def __init__(self, capacity: int, obs_size: int, num_actions: int, device: torch.device):
+        self.capacity = capacity
+        self.obs = torch.zeros((capacity, obs_size), dtype=torch.float32, device=device)
+        self.actions = torch.zeros(capacity, dtype=torch.int64, device=device)
+        self.costs = torch.zeros(capacity, dtype=torch.float32, device=device)
+        self.next_obs = torch.zeros((capacity, obs_size), dtype=torch.float32, device=device)
+        self.next_mask = torch.zeros((capacity, num_actions), dtype=torch.bool, device=device)
+        self.dones = torch.zeros(capacity, dtype=torch.float32, device=device)
+        self.discounts = torch.zeros(capacity, dtype=torch.float32, device=device)
+        self.position = 0
+        self.size = 0
+
+    def add(self, *transitions: torch.Tensor) -> None:
+        """Store a batch: obs, actions, costs, next_obs, next_mask, dones, discounts (first dim k)."""
+        k = transitions[0].shape[0]
+        end = self.position + k
+        if end <= self.capacity:
+            for name, value in zip(self._FIELDS, transitions):
+                getattr(self, name)[self.position:end] = value
+        else:
+            index = torch.arange(self.position, end, device=self.obs.device) % self.capacity
+            for name, value in zip(self._FIELDS, transitions):
+                getattr(self, name)[index] = value
+        self.position = end % self.capacity
+        self.size = min(self.size + k, self.capacity)
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
+        index = torch.randint(0, self.size, (batch_size,), generator=generator,
+                              device=self.obs.device)
+        return tuple(getattr(self, name)[index] for name in self._FIELDS)
+
+    def state_dict(self) -> dict:
+        """The filled part and the ring position, loadable with weights_only=True."""
+        return {**{name: getattr(self, name)[: self.size].cpu() for name in self._FIELDS},
+                "position": self.position, "size": self.size}
+
+    def load_state_dict(self, state: dict) -> None:
+        size = int(state["size"])
+        if size > self.capacity:
+            raise CheckpointError(f"the replay memory holds {size} transitions, more than "
+                                  f"buffer_size = {self.capacity}")
+        for name in self._FIELDS:
+            getattr(self, name)[:size] = state[name]
+        self.size = size
+        self.position = int(state["position"]) % self.capacity
+
+
+class NStepWindow:
+    """The last n batched steps of every env, folded into n-step transitions.
+
+    The transition from s(k) sums the costs of slots k..k+j-1 and bootstraps from s(k+j) with
+    gamma^j, where j = n, or less where the episode ends first (the batched env resets an env that
+    terminates: the rest of its row belongs to another episode), or, with `greedy_only`, where a
+    later action explored: the sum then estimates Q of the greedy policy, not of the exploring one.
+    """
+
+    def __init__(self, n: int, gamma: float, greedy_only: bool):
+        self.gamma, self.greedy_only = gamma, greedy_only
+        self.steps: deque = deque(maxlen=n)
+
+    def push(self, obs, actions, explored, costs, next_obs, next_mask, dones) -> tuple | None:
+        """Add one batched step; returns the transitions from the oldest one once n are held."""
+        self.steps.append((obs, actions, explored, costs, next_obs, next_mask, dones))
+        if len(self.steps) < self.steps.maxlen:
+            return None
+        first_obs, first_actions, _, total, last_obs, last_mask, done = self.steps[0]
+        total, done = total.clone(), done.clone()
+        discount = torch.full_like(total, self.gamma)
+        summing = done == 0
+        for _, _, step_explored, step_costs, step_next_obs, step_next_mask, step_dones in \
+                list(self.steps)[1:]:
+            if self.greedy_only:
+                summing &= ~step_explored
+            total += torch.where(summing, discount * step_costs, 0.0)
+            last_obs = torch.where(summing[:, None], step_next_obs, last_obs)
+            last_mask = torch.where(summing[:, None], step_next_mask, last_mask)
+            done = torch.where(summing, step_dones, done)
+            discount = torch.where(summing, discount * self.gamma, discount)
+            summing &= step_dones == 0
+        return first_obs, first_actions, total, last_obs, last_mask, done, discount
+
+
+def default_device() -> torch.device:
+    """CUDA when present, else the CPU."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+class Learner:
+    """Online and target Q-networks, their optimiser and the replay memory of one scenario."""
+
+    def __init__(self, model: Model, config: DQNConfig, seed: int, device: torch.device | None = None):
+        self.config = config
+        self.device = device or default_device()
+        torch.manual_seed(seed)
+        self.online = build_network(model, config).to(self.device)
+        self.target = copy.deepcopy(self.online)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, fused=True)
+        self.memory = ReplayMemory(config.buffer_size, len(self.online.obs_scale),
+                                   model.num_actions, self.device)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed)
+        self.cost_unit = cost_unit(model, config)
+        self.window = NStepWindow(config.n_step, config.gamma, config.n_step_greedy_only)
+        self.gradient_steps = 0
+
+    def act(self, obs: torch.Tensor, mask: torch.Tensor, epsilon: float
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+        """epsilon-greedy over A(s(n)): a uniform feasible action with probability epsilon.
+
+        Returns the actions and whether each differs from the greedy one (it explored).
+        """
+        with torch.no_grad():
+            greedy = masked_argmin(self.online(obs), mask)
+        noise = torch.rand(mask.shape, generator=self.generator, device=self.device)
+        uniform_feasible = noise.masked_fill(~mask, -1.0).argmax(dim=1)
+        explore = torch.rand(mask.shape[0], generator=self.generator, device=self.device) < epsilon
+        actions = torch.where(explore, uniform_feasible, greedy)
+        return actions, actions != greedy
+
+    def observe(self, obs, actions, explored, costs, next_obs, next_mask, dones) -> None:
+        """Record one batched step (costs in cost units) in the replay memory, as n-step transitions."""
+        transitions = self.window.push(obs, actions, explored, costs, next_obs, next_mask, dones)
+        if transitions is not None:
+            self.memory.add(*transitions)
+
+    def update(self) -> torch.Tensor:
+        """One gradient step on a sampled batch; returns the loss (a detached scalar tensor)."""
+        c = self.config
+        obs, actions, costs, next_obs, next_mask, dones, discounts = self.memory.sample(
+            c.batch_size, self.generator)
+        td = td_target(self.online, self.target, costs, next_obs, next_mask, dones, discounts,
+                       c.double_dqn)
+        q = self.online(obs).gather(1, actions[:, None]).squeeze(1)
+        loss = nn.functional.smooth_l1_loss(q, td) if c.huber else nn.functional.mse_loss(q, td)
+        self.optimizer.zero_grad()
+        loss.backward()
+        if c.max_grad_norm > 0:
+            nn.utils.clip_grad_norm_(self.online.parameters(), c.max_grad_norm)
+        self.optimizer.step()
+        self.gradient_steps += 1
+        if self.gradient_steps % c.target_update_interval == 0:
+            self._update_target()
+        return loss.detach()
+
+    def set_learning_rate(self, learning_rate: float) -> None:
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate
+
+    def _update_target(self) -> None:
+        """Polyak averaging: target <- target + target_tau (online - target); 1 copies."""
+        with torch.no_grad():
+            for target, online in zip(self.target.parameters(), self.online.parameters()):
+                target.lerp_(online, self.config.target_tau)
+
+    def state_dict(self) -> dict:
+        """Everything training needs to go on, loadable with weights_only=True."""
+        return {"online": self.online.state_dict(), "target": self.target.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "memory": self.memory.state_dict(),
+                "generator": self.generator.get_state(), "gradient_steps": self.gradient_steps}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.memory.load_state_dict(state["memory"])
+        self.generator.set_state(state["generator"])
+        self.gradient_steps = int(state["gradient_steps"])
+
+
+def greedy_action(network: QNetwork, model: Model, state: State) -> int:
+    """The feasible action of least Q at `state`."""
+    device = network.obs_scale.device
+    with torch.no_grad():
+        q = network(torch.from_numpy(encode_observation(model, state)).to(device)[None])
+        mask = torch.from_numpy(model.action_mask(state)).to(device)[None]
+        return int(masked_argmin(q, mask)[0])
+
+
+def greedy_episode(network: QNetwork, model: Model) -> tuple[float, list[int]]:
+    """One deterministic episode of the greedy policy in the scalar twin: (G, its tau actions)."""
+    state = model.initial_state()
+    states, actions = [state], []
+    while not model.done(state):
+        action = greedy_action(network, model, state)
+        state, _ = model.step(state, action)  # checked: a masked choice that is infeasible is a bug
+        states.append(state)
+        actions.append(action)
+    return model.sum_aoi_of_states(states), actions
+
+
+class DQNPolicy:
+    """The greedy policy of a trained Q-network (name "dqn"): the feasible action of least Q."""
+
+    name = "dqn"
+
+    def __init__(self, network: QNetwork, metadata: dict):
+        self.network = network.eval()
+        self.metadata = metadata
+        self._model: Model | None = None
+
+    @classmethod
+    def from_checkpoint(cls, path, scenario: Scenario | None = None) -> DQNPolicy:
+        """Weights + JSON metadata; refused (CheckpointError) for a scenario they were not trained for."""
+        state_dict, metadata = load_checkpoint(path)
+        if scenario is not None:
+            check_scenario(metadata, scenario, metadata["path"])
+        config = DQNConfig.from_json(metadata["config"])
+        try:
+            network = QNetwork(state_dict["obs_scale"].numpy(), int(metadata["num_actions"]),
+                               config.hidden_sizes)
+            network.load_state_dict(state_dict)
+        except (KeyError, RuntimeError) as exc:
+            reason = str(exc).strip().splitlines()[0]
+            raise CheckpointError(f"{metadata['path']}: the weights do not fit the network its "
+                                  f"metadata describes ({reason})") from None
+        return cls(network, metadata)
+
+    def reset(self, model: Model, seed: int | None = None) -> None:
+        check_scenario(self.metadata, model.scenario, self.metadata["path"])
+        self._model = model
+
+    def act(self, state: State) -> int:
+        return greedy_action(self.network, self._model, state)
+
+
+def load_shipped(scenario: Scenario | str) -> DQNPolicy:
+    """The model shipped in planner/models/ for `scenario` (by name), checked against its content."""
+    scenario = load_scenario(scenario)
+    return DQNPolicy.from_checkpoint(shipped_path(scenario.name), scenario)
+
+
+def make_dqn_policy(spec: str, scenario: Scenario) -> DQNPolicy:
+    """`dqn` (the shipped model of `scenario`) or `dqn:PATH` (a checkpoint), as the CLI names them."""
+    if spec == "dqn":
+        return load_shipped(scenario)
+    prefix = "dqn:"
+    if not spec.startswith(prefix) or not spec[len(prefix):]:
+        raise CheckpointError(f"policy {spec!r}: expected 'dqn' or 'dqn:PATH' to a checkpoint")
+    return DQNPolicy.from_checkpoint(spec[len(prefix):], scenario)

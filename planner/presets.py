@@ -1,0 +1,59 @@
+"""Named DQN hyperparameter sets for `planner train --preset NAME`.
+
+- `paper`: the authors' settings (MODEL.md, "The paper's learner"), for side-by-side comparison:
+  one hidden layer of 200, Adam 1e-3, batch 200, epsilon 0.1 fixed, the target network updated
+  every step, 1000 random steps first, one gradient step per environment step, one environment,
+  raw observations and costs, plain DQN (the authors' agent), Huber loss (TF-Agents' default).
+  Its steps and replay size follow the paper's scenario: 50k steps and 1e5 transitions for
+  scenario 1, 500k and 2e6 for scenarios 3-4, 2M and 2e6 for scenario 5 (and any other scenario
+  is given 500k and 2e6).
+- `default`: the project's, tuned to reach the optimum fastest on a 2-core CPU: 64 parallel
+  episodes with one gradient step per 8 transitions, inputs and costs normalised, Double DQN,
+  3-step targets, soft target updates, Adam 3e-3; 10k environment steps per slot of tau, stopping
+  early at a proven optimum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from planner.dqn import DQNConfig
+from twin.scenario import Scenario
+
+PAPER = DQNConfig(
+    total_steps=500_000, num_envs=1, hidden_sizes=(200,), learning_rate=1e-3, batch_size=200,
+    buffer_size=2_000_000, learning_starts=1_000, env_steps_per_gradient_step=1, gamma=1.0,
+    epsilon_start=0.1, epsilon_end=0.1, exploration_fraction=0.0, target_update_interval=1,
+    target_tau=1.0, double_dqn=False, normalize_obs=False, normalize_cost=False, huber=True,
+    max_grad_norm=0.0, eval_interval=1_000)
+
+DEFAULT = DQNConfig(
+    num_envs=64, hidden_sizes=(200,), learning_rate=3e-3, batch_size=200, buffer_size=100_000,
+    learning_starts=1_000, env_steps_per_gradient_step=8, gamma=1.0, n_step=3, epsilon_start=0.1,
+    epsilon_end=0.1, exploration_fraction=0.0, target_update_interval=1, target_tau=0.03,
+    double_dqn=True, normalize_obs=True, normalize_cost=True, huber=True, max_grad_norm=10.0,
+    eval_interval=4_000)
+# The default run's length grows with the horizon: 10k environment steps per slot of tau.
+DEFAULT_STEPS_PER_SLOT = 10_000
+
+TRAINING_PRESETS: dict[str, DQNConfig] = {"default": DEFAULT, "paper": PAPER}
+
+
+def paper_steps(scenario: Scenario) -> tuple[int, int]:
+    """(environment steps, replay size) the authors used for a scenario of the paper."""
+    if scenario.name.startswith("paper-1-"):
+        return 50_000, 100_000
+    if scenario.name.startswith("paper-5-"):
+        return 2_000_000, 2_000_000
+    return 500_000, 2_000_000
+
+
+def preset_config(name: str, scenario: Scenario) -> DQNConfig:
+    """The hyperparameters of preset `name` for `scenario`."""
+    if name not in TRAINING_PRESETS:
+        raise ValueError(f"unknown training preset {name!r}; known: {', '.join(sorted(TRAINING_PRESETS))}")
+    config = TRAINING_PRESETS[name]
+    if name == "paper":
+        total_steps, buffer_size = paper_steps(scenario)
+        return replace(config, total_steps=total_steps, buffer_size=buffer_size)
+    return replace(config, total_steps=DEFAULT_STEPS_PER_SLOT * scenario.tau)

@@ -1,0 +1,371 @@
+"""`planner train`: a DQN run on the batched twin, with greedy evaluation, checkpoints and metrics.
+
+`train(...)` does the work and returns a `TrainResult`; `add_train_arguments` and `cmd_train` are
+the command-line face the CLI wires in. A run writes into its folder (`runs/` by default):
+
+- `dqn.pt` + `dqn.json`: the greedy policy with the best G seen so far (what `--policy dqn:PATH`
+  and the shipped models use);
+- `resume.pt` + `resume.json`: everything needed to go on (networks, optimiser, replay memory,
+  random generator, counters), written every `checkpoint_interval` steps, at the end, and on Ctrl-C;
+- `metrics.csv`: one row per greedy evaluation.
+
+`--resume` continues from `resume.pt`: the step count, the networks and the replay memory go on
+where they stopped; the episodes that were in flight restart from s(1).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+
+from planner.checkpoint import (SHIPPED_DIR, CheckpointError, check_scenario, copy_checkpoint,
+                                load_checkpoint, load_metadata, save_checkpoint)
+from planner.dqn import DQNConfig, Learner, greedy_episode
+from planner.presets import TRAINING_PRESETS, preset_config
+from twin.batched import BatchedAoIEnv
+from twin.model import Model
+from twin.scenario import Scenario, load_scenario
+
+RUNS_DIR = Path("runs")
+METRICS_FIELDS = ("env_steps", "gradient_steps", "wall_s", "epsilon", "loss", "sum_aoi",
+                  "best_sum_aoi", "bound", "env_steps_per_s", "gradient_steps_per_s")
+# Two G values closer than this (relative) are the same sum of lambda-weighted integers.
+SAME_G_RTOL = 1e-9
+EXACT_BOUND_TIME_LIMIT_S = 5.0
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run achieved: its best greedy G and where its files are."""
+
+    out_dir: Path
+    checkpoint: Path  # dqn.pt: the best greedy policy
+    sum_aoi: float  # its G
+    bound: float | None  # best known G (exact optimum or beam search)
+    bound_optimal: bool
+    env_steps: int
+    gradient_steps: int
+    train_seconds: float  # wall time in the training loop, over all resumed parts
+    seconds_to_bound: float | None  # wall time when the greedy G first reached the bound
+    env_steps_per_s: float
+    gradient_steps_per_s: float
+    interrupted: bool
+
+
+def best_known_bound(model: Model, time_limit_s: float = EXACT_BOUND_TIME_LIMIT_S
+                     ) -> tuple[float | None, bool]:
+    """(G, proven optimal): the exact optimum if found in time, else the beam search's G."""
+    try:
+        from planner.solver import SolverTimeout, solve_beam, solve_exact
+    except ImportError:
+        return None, False
+    try:
+        return solve_exact(model, time_limit_s=time_limit_s).sum_aoi, True
+    except SolverTimeout:
+        return solve_beam(model).sum_aoi, False
+
+
+def same_g(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=SAME_G_RTOL, abs_tol=SAME_G_RTOL)
+
+
+def epsilon_at(config: DQNConfig, env_steps: int) -> float:
+    """Exploration probability: 1 before learning starts, then a linear decay to epsilon_end."""
+    if env_steps < config.learning_starts:
+        return 1.0
+    duration = config.exploration_fraction * config.total_steps
+    if duration <= 0:
+        return config.epsilon_end
+    progress = min(1.0, (env_steps - config.learning_starts) / duration)
+    return (1.0 - progress) * config.epsilon_start + progress * config.epsilon_end
+
+
+def learning_rate_at(config: DQNConfig, env_steps: int) -> float:
+    """Adam step size: linear from learning_rate to learning_rate_end over total_steps."""
+    progress = min(1.0, env_steps / config.total_steps)
+    return (1.0 - progress) * config.learning_rate + progress * config.learning_rate_end
+
+
+def default_out_dir(scenario: Scenario, preset: str, seed: int, resume: bool) -> Path:
+    """runs/SCENARIO__dqn-PRESET__SEED__TIME; with resume, the newest such folder."""
+    stem = f"{scenario.name}__dqn-{preset}__{seed}"
+    if resume:
+        runs = sorted(RUNS_DIR.glob(f"{stem}__*"))
+        if not runs:
+            raise CheckpointError(f"nothing to resume: no run folder {RUNS_DIR / stem}__*; "
+                                  "pass --out DIR")
+        return runs[-1]
+    return RUNS_DIR / f"{stem}__{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+class _Run:
+    """The mutable state of one training run, with its files."""
+
+    def __init__(self, model: Model, config: DQNConfig, preset: str, seed: int, out_dir: Path,
+                 bound: tuple[float | None, bool]):
+        self.model, self.config, self.preset, self.seed = model, config, preset, seed
+        self.out_dir = out_dir
+        self.bound, self.bound_optimal = bound
+        self.learner = Learner(model, config, seed)
+        self.env_steps = 0
+        self.train_seconds = 0.0
+        self.seconds_to_bound: float | None = None
+        self.best_sum_aoi = math.inf
+        self.best_weights = None
+        self.best_steps = 0
+        self.last_loss = math.nan
+
+    def metadata(self, steps: int, sum_aoi: float) -> dict:
+        s = self.model.scenario
+        return {"scenario": s.name, "scenario_hash": s.content_hash(), "scenario_yaml": s.to_yaml(),
+                "preset": self.preset, "seed": self.seed, "config": self.config.to_json(),
+                "num_actions": self.model.num_actions, "env_steps": steps,
+                "gradient_steps": self.learner.gradient_steps, "sum_aoi": sum_aoi,
+                "bound": self.bound, "bound_optimal": self.bound_optimal,
+                "train_seconds": self.train_seconds, "seconds_to_bound": self.seconds_to_bound}
+
+    def save(self) -> None:
+        if self.best_weights is not None:
+            save_checkpoint(self.out_dir / "dqn.pt", self.best_weights,
+                            self.metadata(self.best_steps, self.best_sum_aoi))
+        state = {"learner": self.learner.state_dict(), "env_steps": self.env_steps,
+                 "best_steps": self.best_steps}
+        if self.best_weights is not None:
+            state["best_weights"] = self.best_weights
+        save_checkpoint(self.out_dir / "resume.pt", state,
+                        {**self.metadata(self.env_steps, self.best_sum_aoi),
+                         "best_sum_aoi": self.best_sum_aoi})
+
+    def restore(self) -> None:
+        path = self.out_dir / "resume.pt"
+        state, metadata = load_checkpoint(path)
+        check_scenario(metadata, self.model.scenario, path)
+        try:
+            self.learner.load_state_dict(state["learner"])
+        except (KeyError, RuntimeError, ValueError) as exc:
+            reason = str(exc).strip().splitlines()[0]
+            raise CheckpointError(f"{path}: does not fit this run's hyperparameters ({reason})") from None
+        self.env_steps = int(state["env_steps"])
+        self.best_steps = int(state["best_steps"])
+        self.best_weights = state.get("best_weights")
+        self.best_sum_aoi = float(metadata["best_sum_aoi"])
+        self.train_seconds = float(metadata["train_seconds"])
+        self.seconds_to_bound = metadata["seconds_to_bound"]
+
+    def evaluate(self) -> float:
+        """The greedy G now; keeps the best weights."""
+        sum_aoi, _ = greedy_episode(self.learner.online, self.model)
+        if sum_aoi < self.best_sum_aoi and not same_g(sum_aoi, self.best_sum_aoi):
+            self.best_sum_aoi = sum_aoi
+            self.best_weights = {k: v.detach().cpu().clone()
+                                 for k, v in self.learner.online.state_dict().items()}
+            self.best_steps = self.env_steps
+        if (self.seconds_to_bound is None and self.bound is not None
+                and (same_g(sum_aoi, self.bound) or sum_aoi < self.bound)):
+            self.seconds_to_bound = self.train_seconds
+        return sum_aoi
+
+    def at_optimum(self) -> bool:
+        return (self.config.stop_at_optimum and self.bound_optimal
+                and same_g(self.best_sum_aoi, self.bound))
+
+
+def resolve_config(preset: str, scenario: Scenario, steps: int | None,
+                   config: DQNConfig | None = None) -> DQNConfig:
+    """The preset's hyperparameters for `scenario` (or `config`), with `steps` if given."""
+    if config is None:
+        config = preset_config(preset, scenario)
+    if steps is not None:
+        config = replace(config, total_steps=steps)
+    return config
+
+
+def resumed_config(out: Path, preset: str, steps: int | None) -> tuple[DQNConfig, tuple]:
+    """The hyperparameters and bound a run in `out` was started with (`steps` replacing its total)."""
+    path = out / "resume.pt"
+    if not path.exists():
+        raise CheckpointError(f"nothing to resume in {out}: no resume.pt")
+    metadata = load_metadata(path)
+    if metadata.get("preset") != preset:
+        raise CheckpointError(f"{path}: the run was started with --preset {metadata.get('preset')}, "
+                              f"not {preset}; resume it with --preset {metadata.get('preset')}")
+    config = DQNConfig.from_json(metadata["config"])
+    if steps is not None:
+        config = replace(config, total_steps=steps)
+    return config, (metadata.get("bound"), bool(metadata.get("bound_optimal")))
+
+
+def train(scenario: str | Scenario, preset: str = "default", steps: int | None = None, seed: int = 0,
+          out_dir: str | Path | None = None, resume: bool = False, progress: bool = True, *,
+          config: DQNConfig | None = None, bound: tuple[float | None, bool] | None = None,
+          ) -> TrainResult:
+    """Train a DQN on `scenario` for `steps` environment steps in all (default: the preset's).
+
+    `config` replaces the preset's hyperparameters; `bound` is the best known (G, proven optimal),
+    computed with the solver when None. With `resume`, the run in `out_dir` goes on from its last
+    resumable checkpoint, with the hyperparameters it was started with.
+    """
+    scenario = load_scenario(scenario)
+    model = Model(scenario)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(scenario, preset, seed, resume)
+    if resume:
+        saved_config, saved_bound = resumed_config(out, preset, steps)
+        config = resolve_config(preset, scenario, steps, config) if config else saved_config
+        bound = bound or saved_bound
+    else:
+        config = resolve_config(preset, scenario, steps, config)
+    torch.set_num_threads(config.torch_threads)
+    run = _Run(model, config, preset, seed, out, bound or best_known_bound(model))
+    if resume:
+        run.restore()
+    out.mkdir(parents=True, exist_ok=True)
+    with _interrupt_flag() as interrupt:
+        _loop(run, progress, interrupt)
+        run.save()
+    seconds = max(run.train_seconds, 1e-9)
+    return TrainResult(out_dir=out, checkpoint=out / "dqn.pt", sum_aoi=run.best_sum_aoi,
+                       bound=run.bound, bound_optimal=run.bound_optimal, env_steps=run.env_steps,
+                       gradient_steps=run.learner.gradient_steps, train_seconds=run.train_seconds,
+                       seconds_to_bound=run.seconds_to_bound,
+                       env_steps_per_s=run.env_steps / seconds,
+                       gradient_steps_per_s=run.learner.gradient_steps / seconds,
+                       interrupted=interrupt.is_set())
+
+
+@contextlib.contextmanager
+def _interrupt_flag():
+    """A first Ctrl-C sets the flag (the loop stops at the end of its iteration); a second one raises."""
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum, frame):
+        if flag.is_set():
+            raise KeyboardInterrupt
+        flag.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _loop(run: _Run, progress: bool, interrupt: threading.Event) -> None:
+    """Collect from the batched twin, learn, evaluate; until total_steps, a proven optimum or Ctrl-C."""
+    config, learner, model = run.config, run.learner, run.model
+    env = BatchedAoIEnv(model.scenario, config.num_envs)
+    device = learner.device
+    obs_np, mask_np = env.reset()
+    obs = torch.from_numpy(obs_np).to(device, copy=True)
+    mask = torch.from_numpy(mask_np).to(device, copy=True)
+    metrics_path = run.out_dir / "metrics.csv"
+    new_metrics = not metrics_path.exists()
+    next_eval = run.env_steps + config.eval_interval
+    next_checkpoint = run.env_steps + config.checkpoint_interval
+
+    from tqdm import tqdm
+    bar = tqdm(total=config.total_steps, initial=run.env_steps, unit="step", dynamic_ncols=True,
+               desc=f"train {model.scenario.name}", disable=not progress or None, leave=False)
+    with open(metrics_path, "a", newline="") as metrics_file:
+        metrics = csv.writer(metrics_file)
+        if new_metrics:
+            metrics.writerow(METRICS_FIELDS)
+        started = time.perf_counter() - run.train_seconds
+        while (run.env_steps < config.total_steps and not run.at_optimum()
+               and not interrupt.is_set()):
+            epsilon = epsilon_at(config, run.env_steps)
+            actions, explored = learner.act(obs, mask, epsilon)
+            next_obs_np, reward_np, terminated_np, next_mask_np = env.step(actions.cpu().numpy())
+            next_obs = torch.from_numpy(next_obs_np).to(device, copy=True)  # the env reuses its buffers
+            next_mask = torch.from_numpy(next_mask_np).to(device, copy=True)
+            costs = torch.from_numpy(-reward_np / learner.cost_unit).to(device, torch.float32)
+            dones = torch.from_numpy(terminated_np).to(device, torch.float32)
+            learner.observe(obs, actions, explored, costs, next_obs, next_mask, dones)
+            obs, mask = next_obs, next_mask
+            run.env_steps += config.num_envs
+            bar.update(config.num_envs)
+
+            if run.env_steps >= config.learning_starts:
+                learner.set_learning_rate(learning_rate_at(config, run.env_steps))
+                due = (run.env_steps - config.learning_starts) // config.env_steps_per_gradient_step
+                while learner.gradient_steps < due:
+                    run.last_loss = learner.update()
+
+            if run.env_steps >= next_eval or run.env_steps >= config.total_steps:
+                next_eval = run.env_steps + config.eval_interval
+                run.train_seconds = time.perf_counter() - started
+                sum_aoi = run.evaluate()
+                seconds = max(run.train_seconds, 1e-9)
+                metrics.writerow([run.env_steps, learner.gradient_steps, f"{run.train_seconds:.3f}",
+                                  f"{epsilon:.4f}", f"{float(run.last_loss):.6g}", sum_aoi,
+                                  run.best_sum_aoi, run.bound, f"{run.env_steps / seconds:.1f}",
+                                  f"{learner.gradient_steps / seconds:.1f}"])
+                metrics_file.flush()
+                bar.set_postfix_str(f"G={sum_aoi:.6g} best={run.best_sum_aoi:.6g} "
+                                    f"bound={_bound_text(run)} eps={epsilon:.2f}", refresh=False)
+            if run.env_steps >= next_checkpoint:
+                next_checkpoint = run.env_steps + config.checkpoint_interval
+                run.train_seconds = time.perf_counter() - started
+                run.save()
+        run.train_seconds = time.perf_counter() - started
+    bar.close()
+
+
+def _bound_text(run: _Run) -> str:
+    if run.bound is None:
+        return "?"
+    return f"{run.bound:.6g}{'' if run.bound_optimal else ' (beam)'}"
+
+
+def add_train_arguments(parser) -> None:
+    """The arguments of `planner train SCENARIO [--preset NAME] [--steps N] [--seed S] [--out DIR]
+    [--resume]`."""
+    parser.add_argument("scenario", metavar="SCENARIO",
+                        help="a preset name (`planner scenarios` lists them) or a scenario YAML file")
+    parser.add_argument("--preset", choices=sorted(TRAINING_PRESETS), default="default",
+                        help="hyperparameters: 'default' (tuned to reach the optimum fastest) or "
+                             "'paper' (the authors' settings)")
+    parser.add_argument("--steps", type=int, default=None, metavar="N",
+                        help="environment steps in total (default: the preset's for the scenario)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="run folder (default: runs/SCENARIO__dqn-PRESET__SEED__TIME)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out (default: the newest matching run)")
+    parser.add_argument("--ship", action="store_true",
+                        help="also copy the trained policy to planner/models/SCENARIO.pt, the "
+                             "model `--policy dqn` and `planner fly` use (for maintainers)")
+
+
+def cmd_train(args) -> int:
+    """Run `train` from parsed arguments and print where the policy is; 130 after Ctrl-C."""
+    if args.steps is not None and args.steps < 1:
+        raise CheckpointError("--steps must be at least 1")
+    result = train(args.scenario, preset=args.preset, steps=args.steps, seed=args.seed,
+                   out_dir=args.out, resume=args.resume, progress=True)
+    bound = "unknown" if result.bound is None else (
+        f"{result.bound:.6g} ({'optimal' if result.bound_optimal else 'beam search'})")
+    greedy = ("no greedy evaluation yet" if math.isinf(result.sum_aoi)
+              else f"greedy sum-AoI G = {result.sum_aoi:.6g}")
+    print(f"{result.out_dir}: {greedy} (best known {bound}) after {result.env_steps} steps, "
+          f"{result.gradient_steps} gradient steps, {result.train_seconds:.1f} s")
+    if result.interrupted:
+        print(f"interrupted: resume with `planner train {args.scenario} --preset {args.preset} "
+              f"--seed {args.seed} --out {result.out_dir} --resume`")
+        return 130
+    print(f"policy: {result.checkpoint} (`planner eval {args.scenario} --policy "
+          f"dqn:{result.checkpoint}`)")
+    if args.ship:
+        name = load_scenario(args.scenario).name
+        print(f"shipped: {copy_checkpoint(result.checkpoint, SHIPPED_DIR / name)}")
+    return 0

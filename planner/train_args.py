@@ -1,0 +1,26 @@
+"""The arguments of `planner train`, kept free of torch so that every other command starts fast."""
+
+from __future__ import annotations
+
+# The names of planner.presets.TRAINING_PRESETS (tests/test_cli.py keeps the two in step).
+TRAINING_PRESET_NAMES = ("default", "paper")
+
+
+def add_train_arguments(parser) -> None:
+    """The arguments of `planner train SCENARIO [--preset NAME] [--steps N] [--seed S] [--out DIR]
+    [--resume]`."""
+    parser.add_argument("scenario", metavar="SCENARIO",
+                        help="a preset name (`planner scenarios` lists them) or a scenario YAML file")
+    parser.add_argument("--preset", choices=TRAINING_PRESET_NAMES, default="default",
+                        help="hyperparameters: 'default' (tuned to reach the optimum fastest) or "
+                             "'paper' (the authors' settings)")
+    parser.add_argument("--steps", type=int, default=None, metavar="N",
+                        help="environment steps in total (default: the preset's for the scenario)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="run folder (default: runs/SCENARIO__dqn-PRESET__SEED__TIME)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out (default: the newest matching run)")
+    parser.add_argument("--ship", action="store_true",
+                        help="also copy the trained policy to planner/models/SCENARIO.pt, the "
+                             "model `--policy dqn` and `planner fly` use (for maintainers)")
