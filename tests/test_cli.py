@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 from planner.cli import main
+from twin.model import theorem1_bounds
 from twin.scenario import PRESETS
 
 # paper-2's optimal route (MODEL.md): north to y = 8, node 1 from (2, 8), node 2 from (8, 8), L_f.
@@ -113,3 +114,52 @@ def test_the_train_command_offers_exactly_the_training_presets():
     from planner.presets import TRAINING_PRESETS
     from planner.train_args import TRAINING_PRESET_NAMES
     assert sorted(TRAINING_PRESET_NAMES) == sorted(TRAINING_PRESETS)
+
+
+def test_solve_paper_2_proves_82_and_its_actions_simulate_to_82(capsys, tmp_path):
+    code, out, _ = run(capsys, "solve", "paper-2", "--json")
+    assert code == 0
+    result = json.loads(out)
+    assert (result["sum_aoi"], result["method"], result["optimal"]) == (82, "exact", True)
+    assert set(result) == {"sum_aoi", "actions", "method", "optimal", "seconds"}
+    code, out, _ = run(capsys, "simulate", "paper-2", "--actions",
+                       actions_file(tmp_path, result["actions"]), "--json")
+    assert json.loads(out)["sum_aoi"] == 82
+
+
+@pytest.mark.parametrize("scenario, optimum", [("paper-1-y5", 14), ("paper-1-y10", 31)])
+def test_solve_scenario_1_optima(capsys, scenario, optimum):
+    code, out, _ = run(capsys, "solve", scenario, "--json")
+    assert code == 0 and json.loads(out)["sum_aoi"] == optimum
+
+
+def test_beam_on_paper_2_finds_at_best_the_optimum(capsys):
+    code, out, _ = run(capsys, "solve", "paper-2", "--method", "beam", "--json")
+    result = json.loads(out)
+    assert code == 0 and result["method"] == "beam" and result["sum_aoi"] >= 82
+
+
+def test_eval_reports_the_policy_mean_spread_and_episodes(capsys):
+    code, out, _ = run(capsys, "eval", "paper-4-tau20", "--policy", "random", "--episodes", "50",
+                       "--seed", "3", "--json")
+    assert code == 0
+    result = json.loads(out)
+    assert result["policy"] == "random" and result["episodes"] == 50
+    assert result["sum_aoi_std"] > 0
+    lo, hi = theorem1_bounds(3, 20, 50)
+    assert lo <= result["sum_aoi_min"] <= result["sum_aoi_mean"] <= result["sum_aoi_max"] <= hi
+    again = json.loads(run(capsys, "eval", "paper-4-tau20", "--policy", "random", "--episodes",
+                           "50", "--seed", "3", "--json")[1])
+    assert again == result  # seeded: the same episodes
+
+
+def test_eval_exact_is_the_optimum(capsys):
+    code, out, _ = run(capsys, "eval", "paper-2", "--policy", "exact", "--json")
+    assert code == 0
+    assert json.loads(out) == {"policy": "exact", "sum_aoi_mean": 82.0, "sum_aoi_std": 0.0,
+                               "episodes": 1, "sum_aoi_min": 82.0, "sum_aoi_max": 82.0}
+
+
+def test_eval_unknown_policy_is_one_line_and_exit_2(capsys):
+    code, _, err = run(capsys, "eval", "paper-2", "--policy", "greedy")
+    assert code == 2 and err.startswith("planner: error: ") and "greedy" in err
