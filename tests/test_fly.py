@@ -191,3 +191,29 @@ def test_ctrl_c_during_a_flight_lands_the_vehicle():
         assert proc.returncode == 130
         assert "-- Stopping: telling the vehicle to land" in out
         assert vehicle.snapshot().mode == "LAND"
+
+
+def test_a_recorded_flight_holds_the_twins_aoi_and_battery_every_schedule_and_ends_at_l_f(
+        udp_sitl, tmp_path):
+    from test_recorder import events, rows, scalars, verify
+
+    from planner.solver import solve_exact
+    from twin.model import Model
+    from twin.scenario import load_scenario
+
+    rrd = tmp_path / "flight.rrd"
+    port = udp_sitl.rsplit(":", 1)[1]
+    result = fly("--connect", f"udpout:127.0.0.1:{port}", "--rrd", str(rrd), "--json")
+    assert result.returncode == 0, result.stderr
+    verify(rrd)
+    model = Model(load_scenario("paper-2"))
+    states, _ = model.rollout(solve_exact(model).actions)  # the twin's s(1) .. s(tau + 1)
+    assert json.loads(result.stdout)["route"] == [list(s.cell) for s in states]
+    for m in (1, 2):
+        assert scalars(rrd, f"aoi/node_{m}") == [(s.slot, s.aoi[m - 1]) for s in states]
+        assert scalars(rrd, f"battery/node_{m}") == [(s.slot, s.battery[m - 1]) for s in states]
+    scheduled = [text for _, text in events(rrd) if "schedule node" in text]
+    assert [t.split(":")[0] for t in scheduled] == ["slot 6", "slot 12"]
+    trajectory = rows(rrd, "world/trajectory", "LineStrips3D:strips")[-1][1][0]
+    assert trajectory[-1][:2] == [1000.0, 500.0]  # L_f = (10, 5) with 100 m cells
+    assert len(rows(rrd, "world/vehicle", "Points3D:positions")) == model.tau + 1
