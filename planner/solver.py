@@ -268,8 +268,8 @@ class _RelaxedProblem:
             if slot >= 2:
                 value[model.final_index] = tail
             if keep or slot == first_slot:
-                below = value[:cells] - (TABLE_MARGIN + np.abs(value[:cells]) * 2.0 ** -20)
-                tables.append(np.where(np.isnan(below), np.inf, below).astype(np.float32))
+                # values are >= 0, so this is below by the margin and 2^-20 of the value
+                tables.append((value[:cells] * (1.0 - 2.0 ** -20) - TABLE_MARGIN).astype(np.float32))
         return tables[::-1]
 
     def index(self, cell: np.ndarray, aoi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
