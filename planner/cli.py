@@ -113,13 +113,10 @@ def cmd_simulate(args) -> int:
 
 def cmd_solve(args) -> int:
     from planner.simulate import actions_as_pairs
-    from planner.solver import SolverTimeout, solve
+    from planner.solver import solve
     model = Model(load_scenario(args.scenario))
     started = time.perf_counter()
-    try:
-        solution = solve(model, method=args.method, time_limit_s=args.time_limit)
-    except SolverTimeout as exc:
-        raise UsageError(f"{exc}; `--method beam` gives the best G it finds") from None
+    solution = solve(model, method=args.method, time_limit_s=args.time_limit)
     seconds = time.perf_counter() - started
     pairs = actions_as_pairs(model, solution.actions)
     if args.json:
@@ -405,8 +402,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if getattr(args, "episodes", None) is not None and args.episodes < 1:
         parser.error("--episodes must be at least 1")
+    from planner.solver import SolverTimeout
     try:
         return args.func(args)
+    except SolverTimeout as exc:
+        print(f"planner: error: {exc}; the beam search (`--policy beam`, `--method beam`) gives "
+              "the best G it finds", file=sys.stderr)
+        return EXIT_USAGE
     except _user_errors() as exc:
         print(f"planner: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

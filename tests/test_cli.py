@@ -163,3 +163,10 @@ def test_eval_exact_is_the_optimum(capsys):
 def test_eval_unknown_policy_is_one_line_and_exit_2(capsys):
     code, _, err = run(capsys, "eval", "paper-2", "--policy", "greedy")
     assert code == 2 and err.startswith("planner: error: ") and "greedy" in err
+
+
+def test_an_exact_solve_past_its_time_limit_is_one_line_pointing_to_beam(capsys):
+    code, out, err = run(capsys, "solve", "paper-4-tau100", "--time-limit", "0.5")
+    assert code == 2 and out == ""
+    assert err.startswith("planner: error: the exact search ") and "--method beam" in err
+    assert err.count("\n") == 1
