@@ -61,6 +61,8 @@ class DQNConfig:
     """exploration probability after the decay"""
     exploration_fraction: float = 0.0
     """fraction of total_steps over which epsilon decays linearly (0: epsilon_end throughout)"""
+    epsilon_ladder: float = 0.0
+    """spread of exploration over the envs (Ape-X): env i explores with epsilon^(1 + ladder i/(B-1))"""
     target_update_interval: int = 1
     """gradient steps between target network updates"""
     target_tau: float = 0.03
@@ -269,9 +271,9 @@ class Learner:
         self.window = NStepWindow(config.n_step, config.gamma, config.n_step_greedy_only)
         self.gradient_steps = 0
 
-    def act(self, obs: torch.Tensor, mask: torch.Tensor, epsilon: float
+    def act(self, obs: torch.Tensor, mask: torch.Tensor, epsilon: float | torch.Tensor
             ) -> tuple[torch.Tensor, torch.Tensor]:
-        """epsilon-greedy over A(s(n)): a uniform feasible action with probability epsilon.
+        """epsilon-greedy over A(s(n)): a uniform feasible action with probability epsilon (per row).
 
         Returns the actions and whether each differs from the greedy one (it explored).
         """

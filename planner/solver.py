@@ -28,6 +28,8 @@ import numpy as np
 from twin.model import IDLE, MOVES, Model, State
 
 DEFAULT_BEAM_WIDTH = 3000
+# Beyond this many states in one slot the exact search gives up (memory grows with it).
+EXACT_STATE_LIMIT = 3_000_000
 # Size of one slot's table of the relaxed problem (cells x capped AoI vectors): a few ms per slot.
 RELAXED_TABLE_ENTRIES = 150_000
 # Below these dual prices the relaxed bound is the battery-free one; the golden search stays inside.
@@ -339,7 +341,6 @@ class _Search:
     width: int | None
     best_cost: float  # states that cannot get below this are pruned
     deadline: float | None
-    stop_if_truncated: bool = False  # give up (None) as soon as the width would drop a state
 
     def run(self) -> tuple[list[int] | None, float, bool, int]:
         """(actions or None if nothing beat best_cost, their cost, no state dropped by width, expanded)."""
@@ -406,8 +407,9 @@ class _Search:
             # prune by bound: cost so far + lower bound on the cost to go must beat the best known
             score = child_cost + self.bound(slot + 1, child_cell, child_aoi, child_battery)
             pick = np.flatnonzero(score < self.best_cost + tol)
-            if self.width is not None and len(pick) > self.width and self.stop_if_truncated:
-                return None, self.best_cost, False, expanded
+            if self.width is None and len(pick) > EXACT_STATE_LIMIT:
+                raise SolverTimeout(f"the exact search would need more than {EXACT_STATE_LIMIT:,} "
+                                    f"states in slot {slot + 1}: the instance is too large for it")
             if self.width is not None and len(pick) > 2 * self.width:
                 pick = pick[np.argsort(score[pick], kind="stable")[:2 * self.width]]
                 complete = False
@@ -479,28 +481,35 @@ def _upper_units(upper_bound: float, unit: float, integral: bool) -> float:
     return upper_bound / unit * (1.0 + FLOAT_RTOL) + FLOAT_RTOL
 
 
+def _two_beams(model: Model, state: State, bound: LowerBound, width: int, best: float,
+               deadline: float | None, refine: bool) -> tuple[list[int] | None, float, bool, int]:
+    """Beam searches ranked by the rank bound alone, then (unless that one never dropped a state)
+    with the dual bound too, pruned by the first's G: neither ranking wins on every instance."""
+    actions, best, complete, expanded = _Search(model, state, bound, width, best, deadline).run()
+    if complete:
+        return actions, best, True, expanded
+    bound.add_dual(state, deadline, refine)
+    better, best, _, more = _Search(model, state, bound, width, best, deadline).run()
+    return (actions if better is None else better), best, False, expanded + more
+
+
 def solve_beam(model: Model, state: State | None = None, *, width: int = DEFAULT_BEAM_WIDTH,
                time_limit_s: float | None = None, upper_bound: float | None = None) -> Solution:
     """Beam search: the best schedule found keeping `width` states per slot (optimal=True only when
-    no state was ever dropped for width, which makes it the exact search)."""
+    no state was ever dropped for width, which makes it the exact search). Raises SolverTimeout
+    past `time_limit_s`; `upper_bound`: only schedules with G <= it are sought."""
     started = time.perf_counter()
     state = state or model.initial_state()
     trivial = _trivial(model, state, "beam", started)
     if trivial is not None:
         return trivial
     if width < 1:
-        raise ValueError(f"beam width must be at least 1, got {width}")
+        raise ValueError(f"the beam width must be at least 1, got {width}")
     deadline = None if time_limit_s is None else started + time_limit_s
     weights, unit, integral = cost_units(model)
-    bound = LowerBound(model, weights)
     best = math.inf if upper_bound is None else _upper_units(upper_bound, unit, integral)
-    # Small instances never need the width: try without the dual tables first.
-    actions, _, complete, expanded = _Search(model, state, bound, width, best, deadline,
-                                             stop_if_truncated=True).run()
-    if not complete:
-        bound.add_dual(state, deadline)
-        actions, _, complete, more = _Search(model, state, bound, width, best, deadline).run()
-        expanded += more
+    actions, _, complete, expanded = _two_beams(model, state, LowerBound(model, weights), width,
+                                                best, deadline, refine=False)
     if actions is None:
         raise ValueError(f"no schedule has G <= {upper_bound}")
     return Solution(_sum_aoi_from(model, state, actions), actions, "beam", complete,
@@ -510,8 +519,9 @@ def solve_beam(model: Model, state: State | None = None, *, width: int = DEFAULT
 def solve_exact(model: Model, state: State | None = None, *, time_limit_s: float | None = None,
                 upper_bound: float | None = None, beam_width: int = DEFAULT_BEAM_WIDTH) -> Solution:
     """The optimal schedule from `state` (default s(1)) by dynamic programming with dominance and
-    bound pruning; raises SolverTimeout past `time_limit_s`. `upper_bound`: a G known to be
-    achievable (default: that of a beam search of `beam_width`)."""
+    bound pruning. Raises SolverTimeout past `time_limit_s`, or when one slot would need more than
+    EXACT_STATE_LIMIT states. `upper_bound`: a G known to be achievable (default: the beam
+    searches' of `beam_width`)."""
     started = time.perf_counter()
     state = state or model.initial_state()
     trivial = _trivial(model, state, "exact", started)
@@ -520,28 +530,23 @@ def solve_exact(model: Model, state: State | None = None, *, time_limit_s: float
     deadline = None if time_limit_s is None else started + time_limit_s
     weights, unit, integral = cost_units(model)
     bound = LowerBound(model, weights)
-    expanded = 0
-    incumbent = None
+    incumbent, expanded = None, 0
     if upper_bound is None:
-        actions, best, complete, expanded = _Search(model, state, bound, beam_width, math.inf,
-                                                    deadline, stop_if_truncated=True).run()
-        if complete:  # the width never bound: that pass was the exact search
-            return Solution(_sum_aoi_from(model, state, actions), actions, "exact", True,
+        incumbent, best, complete, expanded = _two_beams(model, state, bound, beam_width, math.inf,
+                                                         deadline, refine=True)
+        if complete:  # the width never bound: that search was exhaustive
+            return Solution(_sum_aoi_from(model, state, incumbent), incumbent, "exact", True,
                             time.perf_counter() - started, expanded)
-        bound.add_dual(state, deadline, refine=True)
-        incumbent, best, _, more = _Search(model, state, bound, beam_width, math.inf,
-                                           deadline).run()
-        expanded += more
     else:
         bound.add_dual(state, deadline, refine=True)
         best = _upper_units(upper_bound, unit, integral)
     actions, _, _, more = _Search(model, state, bound, None, best, deadline).run()
-    expanded += more
-    actions = actions or incumbent  # nothing beat the beam's schedule: it was optimal
+    if actions is None:  # nothing beat the beam searches' schedule: it was optimal
+        actions = incumbent
     if actions is None:
         raise ValueError(f"no schedule has G <= {upper_bound}")
     return Solution(_sum_aoi_from(model, state, actions), actions, "exact", True,
-                    time.perf_counter() - started, expanded)
+                    time.perf_counter() - started, expanded + more)
 
 
 def solve(model: Model, method: str = "exact", state: State | None = None, **options) -> Solution:

@@ -272,6 +272,8 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event) -> None:
     new_metrics = not metrics_path.exists()
     next_eval = run.env_steps + config.eval_interval
     next_checkpoint = run.env_steps + config.checkpoint_interval
+    # Ape-X: env i explores with epsilon^(1 + ladder i / (B - 1)); all alike for ladder 0.
+    ladder = 1.0 + config.epsilon_ladder * torch.linspace(0.0, 1.0, config.num_envs, device=device)
 
     from tqdm import tqdm
     bar = tqdm(total=config.total_steps, initial=run.env_steps, unit="step", dynamic_ncols=True,
@@ -284,7 +286,7 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event) -> None:
         while (run.env_steps < config.total_steps and not run.at_optimum()
                and not interrupt.is_set()):
             epsilon = epsilon_at(config, run.env_steps)
-            actions, explored = learner.act(obs, mask, epsilon)
+            actions, explored = learner.act(obs, mask, epsilon ** ladder)
             next_obs_np, reward_np, terminated_np, next_mask_np = env.step(actions.cpu().numpy())
             next_obs = torch.from_numpy(next_obs_np).to(device, copy=True)  # the env reuses its buffers
             next_mask = torch.from_numpy(next_mask_np).to(device, copy=True)
