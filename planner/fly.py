@@ -474,7 +474,8 @@ class Flight:
                 self._land()
             else:
                 self.log("-- Landing: the mission's last item")
-        except BaseException:
+        except BaseException as exc:
+            self._event(f"flight stopped: {exc or type(exc).__name__}", level="ERROR")
             if airborne or self.link.telemetry().armed:
                 self._emergency_land()
             raise

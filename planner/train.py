@@ -206,12 +206,13 @@ def resumed_config(out: Path, preset: str, steps: int | None) -> tuple[DQNConfig
 def train(scenario: str | Scenario, preset: str = "default", steps: int | None = None, seed: int = 0,
           out_dir: str | Path | None = None, resume: bool = False, progress: bool = True, *,
           config: DQNConfig | None = None, bound: tuple[float | None, bool] | None = None,
-          ) -> TrainResult:
+          rrd: str | Path | None = None, spawn: bool = False) -> TrainResult:
     """Train a DQN on `scenario` for `steps` environment steps in all (default: the preset's).
 
     `config` replaces the preset's hyperparameters; `bound` is the best known (G, proven optimal),
     computed with the solver when None. With `resume`, the run in `out_dir` goes on from its last
-    resumable checkpoint, with the hyperparameters it was started with.
+    resumable checkpoint, with the hyperparameters it was started with. `rrd` (or `spawn`) records
+    the loss, the greedy G and epsilon of every evaluation on a rerun `step` timeline.
     """
     scenario = load_scenario(scenario)
     model = Model(scenario)
@@ -227,9 +228,18 @@ def train(scenario: str | Scenario, preset: str = "default", steps: int | None =
     if resume:
         run.restore()
     out.mkdir(parents=True, exist_ok=True)
-    with _interrupt_flag() as interrupt:
-        _loop(run, progress, interrupt)
-        run.save()
+    recorder = None
+    if rrd is not None or spawn:
+        from planner.recorder import Recorder
+        recorder = Recorder(model, path=rrd, spawn=spawn, policy=f"dqn ({preset})",
+                            checkpoint=str(out / "dqn.pt"))
+    try:
+        with _interrupt_flag() as interrupt:
+            _loop(run, progress, interrupt, recorder)
+            run.save()
+    finally:
+        if recorder is not None:
+            recorder.close()
     seconds = max(run.train_seconds, 1e-9)
     return TrainResult(out_dir=out, checkpoint=out / "dqn.pt", sum_aoi=run.best_sum_aoi,
                        bound=run.bound, bound_optimal=run.bound_optimal, env_steps=run.env_steps,
@@ -260,7 +270,7 @@ def _interrupt_flag():
         signal.signal(signal.SIGINT, previous)
 
 
-def _loop(run: _Run, progress: bool, interrupt: threading.Event) -> None:
+def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) -> None:
     """Collect from the batched twin, learn, evaluate; until total_steps, a proven optimum or Ctrl-C."""
     config, learner, model = run.config, run.learner, run.model
     env = BatchedAoIEnv(model.scenario, config.num_envs)
@@ -313,6 +323,10 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event) -> None:
                                   run.best_sum_aoi, run.bound, f"{run.env_steps / seconds:.1f}",
                                   f"{learner.gradient_steps / seconds:.1f}"])
                 metrics_file.flush()
+                if recorder is not None:
+                    loss = float(run.last_loss)
+                    recorder.log_train(run.env_steps, loss=None if math.isnan(loss) else loss,
+                                       greedy_sum_aoi=sum_aoi, epsilon=epsilon)
                 bar.set_postfix_str(f"G={sum_aoi:.6g} best={run.best_sum_aoi:.6g} "
                                     f"bound={_bound_text(run)} eps={epsilon:.2f}", refresh=False)
             if run.env_steps >= next_checkpoint:
@@ -354,7 +368,8 @@ def cmd_train(args) -> int:
     if args.steps is not None and args.steps < 1:
         raise CheckpointError("--steps must be at least 1")
     result = train(args.scenario, preset=args.preset, steps=args.steps, seed=args.seed,
-                   out_dir=args.out, resume=args.resume, progress=True)
+                   out_dir=args.out, resume=args.resume, progress=True,
+                   rrd=getattr(args, "rrd", None), spawn=getattr(args, "spawn", False))
     bound = "unknown" if result.bound is None else (
         f"{result.bound:.6g} ({'optimal' if result.bound_optimal else 'beam search'})")
     greedy = ("no greedy evaluation yet" if math.isinf(result.sum_aoi)

@@ -24,3 +24,8 @@ def add_train_arguments(parser) -> None:
     parser.add_argument("--ship", action="store_true",
                         help="also copy the trained policy to planner/models/SCENARIO.pt, the "
                              "model `--policy dqn` and `planner fly` use (for maintainers)")
+    parser.add_argument("--rrd", metavar="FILE", default=None,
+                        help="write a rerun recording of the training curves (loss, greedy G, "
+                             "epsilon on a step timeline)")
+    parser.add_argument("--spawn", action="store_true",
+                        help="open a rerun viewer on the recording (needs a display)")

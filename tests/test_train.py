@@ -156,3 +156,17 @@ def test_resume_with_another_preset_is_refused(tmp_path):
     train("paper-2", steps=1024, out_dir=tmp_path, progress=False, config=config, bound=(82.0, True))
     with pytest.raises(CheckpointError, match="started with --preset default, not paper"):
         train("paper-2", preset="paper", steps=2048, out_dir=tmp_path, resume=True, progress=False)
+
+
+def test_a_training_recording_holds_the_greedy_g_epsilon_and_loss_on_the_step_timeline(tmp_path):
+    from test_recorder import scalars, verify
+
+    rrd = tmp_path / "train.rrd"
+    result = train("paper-1-y5", steps=100_000, seed=0, out_dir=tmp_path / "run", progress=False,
+                   rrd=rrd)
+    verify(rrd)
+    greedy = scalars(rrd, "train/greedy_sum_aoi", timeline="step")
+    assert greedy[-1] == (result.env_steps, 14.0)  # the last evaluation found the optimum
+    assert [step for step, _ in greedy] == sorted(step for step, _ in greedy)
+    assert {value for _, value in scalars(rrd, "train/epsilon", timeline="step")} == {0.1}
+    assert len(scalars(rrd, "train/loss", timeline="step")) >= 1
