@@ -29,7 +29,8 @@ import torch
 from planner.checkpoint import (SHIPPED_DIR, CheckpointError, check_scenario, copy_checkpoint,
                                 load_checkpoint, load_metadata, save_checkpoint)
 from planner.dqn import DQNConfig, Learner, greedy_episode
-from planner.presets import TRAINING_PRESETS, preset_config
+from planner.presets import preset_config
+from planner.train_args import add_train_arguments  # noqa: F401 (cmd_train's parser, for tests)
 from twin.batched import BatchedAoIEnv
 from twin.model import Model
 from twin.scenario import Scenario, load_scenario
@@ -341,26 +342,6 @@ def _bound_text(run: _Run) -> str:
     if run.bound is None:
         return "?"
     return f"{run.bound:.6g}{'' if run.bound_optimal else ' (beam)'}"
-
-
-def add_train_arguments(parser) -> None:
-    """The arguments of `planner train SCENARIO [--preset NAME] [--steps N] [--seed S] [--out DIR]
-    [--resume]`."""
-    parser.add_argument("scenario", metavar="SCENARIO",
-                        help="a preset name (`planner scenarios` lists them) or a scenario YAML file")
-    parser.add_argument("--preset", choices=sorted(TRAINING_PRESETS), default="default",
-                        help="hyperparameters: 'default' (tuned to reach the optimum fastest) or "
-                             "'paper' (the authors' settings)")
-    parser.add_argument("--steps", type=int, default=None, metavar="N",
-                        help="environment steps in total (default: the preset's for the scenario)")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed")
-    parser.add_argument("--out", default=None, metavar="DIR",
-                        help="run folder (default: runs/SCENARIO__dqn-PRESET__SEED__TIME)")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the run in --out (default: the newest matching run)")
-    parser.add_argument("--ship", action="store_true",
-                        help="also copy the trained policy to planner/models/SCENARIO.pt, the "
-                             "model `--policy dqn` and `planner fly` use (for maintainers)")
 
 
 def cmd_train(args) -> int:
