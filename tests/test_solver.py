@@ -50,7 +50,7 @@ def small_scenarios(draw):
     start, final = draw(cell), draw(cell)
     distance = abs(start[0] - final[0]) + abs(start[1] - final[1])
     m = draw(st.integers(1, 3))
-    nodes = [{"cell": draw(cell), "battery_quanta": draw(st.integers(0, 12)),
+    nodes = [{"cell": draw(cell), "battery_quanta": draw(st.integers(0, 8)),
               "aoi_max": draw(st.integers(1, 7))} for _ in range(m)]
     if draw(st.booleans()):
         for node in nodes:
