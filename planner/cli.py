@@ -187,7 +187,7 @@ def cmd_fly(args) -> int:
     from contextlib import ExitStack
 
     from mission.control import GroundLink
-    from planner.fly import FlightOptions, fly
+    from planner.fly import FLIGHT_COMMAND_RETRIES, FlightOptions, fly
     if not args.twin:
         raise UsageError("ground-node state (AoI, batteries) comes only from the twin for now: "
                          "add --twin")
@@ -203,7 +203,8 @@ def cmd_fly(args) -> int:
             url = f"udpout:127.0.0.1:{vehicle.port}"
             log(f"-- Embedded vehicle (ArduCopter conventions) on {vehicle.url}, "
                 f"speed-up {args.speedup:g}x")
-        link = stack.enter_context(GroundLink.connect(url, timeout_s=args.timeout))
+        link = stack.enter_context(GroundLink.connect(url, timeout_s=args.timeout,
+                                                      command_retries=FLIGHT_COMMAND_RETRIES))
         recorder = None
         if args.rrd or args.spawn:
             from planner.recorder import Recorder

@@ -27,6 +27,8 @@ from twin.model import MOVE_DELTAS, MOVES, Model, State
 TELEMETRY_HZ = 10.0  # GLOBAL_POSITION_INT rate asked for: a 2 m arrival radius at 10 m/s needs it
 TAKEOFF_TOLERANCE_M = 1.0
 ARM_ATTEMPTS = 5
+# A flight outlives a lost ack: 10 retries fail one command in 10^5 at 20% loss each way, 5 in 500.
+FLIGHT_COMMAND_RETRIES = 10
 CLIMB_CHECK_S = 3.0  # vehicle seconds to see a climb after an ambiguous take-off refusal
 
 

@@ -21,9 +21,9 @@ OPTIMAL_ROUTE = ([[0, 5], [0, 6], [0, 7], [0, 8]] + [[x, 8] for x in range(1, 9)
 PLANNER = [sys.executable, "-m", "planner.cli"]
 
 
-def start_sitl(listen: str, *extra: str) -> tuple[subprocess.Popen, str]:
+def start_sitl(listen: str, *extra: str, speedup: str = SPEEDUP) -> tuple[subprocess.Popen, str]:
     """`planner sitl` in its own process; returns it and the URL it reports."""
-    proc = subprocess.Popen(PLANNER + ["sitl", "paper-2", "--listen", listen, "--speedup", SPEEDUP,
+    proc = subprocess.Popen(PLANNER + ["sitl", "paper-2", "--listen", listen, "--speedup", speedup,
                                        *extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     deadline = time.monotonic() + 30
@@ -46,9 +46,9 @@ def stop(proc: subprocess.Popen) -> None:
         proc.kill()
 
 
-def fly(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+def fly(*args: str, timeout: float = 180, speedup: str = SPEEDUP) -> subprocess.CompletedProcess:
     return subprocess.run(PLANNER + ["fly", "paper-2", "--twin", "--policy", "exact", "--speedup",
-                                     SPEEDUP, *args], capture_output=True, text=True,
+                                     speedup, *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -102,11 +102,15 @@ def test_mission_mode_uploads_flies_in_auto_and_g_is_82(udp_sitl):
     assert "Uploading the mission: 21 items for 16 slots" in result.stderr
 
 
+LOSSY_SPEEDUP = "30"  # a lost packet costs wall time, which the vehicle's clock multiplies
+
+
 def test_flight_through_a_relay_losing_20_percent_each_way_completes_with_the_same_g():
-    proc, url = start_sitl("udp:127.0.0.1:0")
+    proc, url = start_sitl("udp:127.0.0.1:0", speedup=LOSSY_SPEEDUP)
     try:
         with LossyRelay(int(url.rsplit(":", 1)[1]), loss=0.2, seed=7) as relay:
-            result = fly("--connect", f"udpout:127.0.0.1:{relay.port}", "--json")
+            result = fly("--connect", f"udpout:127.0.0.1:{relay.port}", "--json",
+                         speedup=LOSSY_SPEEDUP)
             dropped = relay.dropped
     finally:
         stop(proc)
@@ -116,11 +120,11 @@ def test_flight_through_a_relay_losing_20_percent_each_way_completes_with_the_sa
 
 
 def test_mission_upload_through_a_lossy_relay_completes():
-    proc, url = start_sitl("udp:127.0.0.1:0")
+    proc, url = start_sitl("udp:127.0.0.1:0", speedup=LOSSY_SPEEDUP)
     try:
         with LossyRelay(int(url.rsplit(":", 1)[1]), loss=0.2, seed=11) as relay:
             result = fly("--connect", f"udpout:127.0.0.1:{relay.port}", "--mode", "mission",
-                         "--json")
+                         "--json", speedup=LOSSY_SPEEDUP)
     finally:
         stop(proc)
     assert result.returncode == 0, result.stderr
