@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from planner.policies import Policy
 from planner.solver import DEFAULT_BEAM_WIDTH, Solution, solve_beam, solve_exact
 from twin.model import IDLE, MOVES, Model, State
 
@@ -134,7 +135,7 @@ POLICIES = {"distance": DistancePolicy, "random": RandomWalkPolicy, "exact": Exa
             "beam": BeamPolicy}
 
 
-def make_policy(name: str, **options):
+def make_policy(name: str, **options) -> Policy:
     """A policy by name (distance, random, exact, beam), built with `options`."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}: known policies are {', '.join(POLICIES)}")

@@ -8,9 +8,10 @@ Both expand the twin's states slot by slot from a start state, over A(s(n)) only
 - close a state on arrival at L_f with `Model.tail_cost` (the rest is deterministic);
 - prune by bound: cost so far + an admissible lower bound on the cost to go >= the best G known
   (`LowerBound`).
-The exact search starts from the beam search's G (or a given bound) and prunes only what provably
+The exact search starts from the beam searches' G (or a given bound) and prunes only what provably
 cannot beat it, so what it returns is optimal; past its time limit it raises `SolverTimeout`. The
-beam search keeps the `width` states of each slot with the least cost + lower bound.
+beam search keeps the `width` states of each slot with the least cost + lower bound; it runs twice,
+ranked by the cheap rank bound and then by the full bound, and keeps the better schedule.
 
 Costs are kept in integer units when the weights lambda_m are small rationals (always for the
 presets: lambda = 1/M), so ties are exact; G itself is recomputed from the actions with the model.
@@ -32,7 +33,9 @@ DEFAULT_BEAM_WIDTH = 3000
 EXACT_STATE_LIMIT = 3_000_000
 # Size of one slot's table of the relaxed problem (cells x capped AoI vectors): a few ms per slot.
 RELAXED_TABLE_ENTRIES = 150_000
-# Below these dual prices the relaxed bound is the battery-free one; the golden search stays inside.
+# The dual price mu (cost units per quantum): a golden-section search for one common price over
+# 2^-12 .. 2^6 in this many evaluations; then node by node, factors 2^(1/2) down to 2^(1/16);
+# then tables at these multiples of the prices too.
 DUAL_SEARCH_LOG2 = (-12.0, 6.0)
 DUAL_SEARCH_STEPS = 7
 DUAL_NODE_STEP_LOG2 = 0.5
@@ -42,7 +45,7 @@ DUAL_SPREAD = (0.7, 1.4)
 # by this much plus 2^-20 of their value (float32 rounds within 2^-24).
 FLOAT_RTOL = 1e-9
 TABLE_MARGIN = 1e-3
-_BIG = 1 << 40
+_NEVER = 1 << 40  # an offset beyond any horizon: the node cannot be updated again
 # Dominance test: a state is tested against this many of its cell's cheapest undominated states,
 # and this many of those just cheaper than it, in blocks of this many states.
 DOMINANCE_CHEAPEST = 64
@@ -51,7 +54,11 @@ DOMINANCE_BLOCK = 128
 
 
 class SolverTimeout(RuntimeError):
-    """The exact search ran past its time limit: no result is claimed optimal."""
+    """A search ran past its time limit, or the exact one outgrew its memory: no result is given."""
+
+
+class _Expired(Exception):
+    """The deadline passed (turned into a SolverTimeout naming the search and its limit)."""
 
 
 @dataclass(frozen=True)
@@ -127,16 +134,17 @@ class LowerBound:
         reach = []
         for j in range(self.m):
             order = np.argsort(self.quanta[:, j], kind="stable")
-            d = np.where(usable[:, order], dist[:, order], _BIG)
+            d = np.where(usable[:, order], dist[:, order], _NEVER)
             best = np.minimum.accumulate(d, axis=1)
             levels = np.arange(int(model.battery_max[j]) + 1)
             idx = np.searchsorted(self.quanta[order, j], levels, side="right") - 1
-            table = np.where(idx[None, :] >= 0, best[:, np.maximum(idx, 0)], _BIG)
+            table = np.where(idx[None, :] >= 0, best[:, np.maximum(idx, 0)], _NEVER)
             reach.append(np.minimum(table, remaining - 1))
         self._reach_slot, self._reach = slot, reach
         return reach
 
     def rank(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
+        """The rank relaxation's bound for each state (rows of `aoi` and `battery`)."""
         remaining = self.tau - slot + 1
         reach = self._earliest_update(slot)
         delay = np.stack([reach[j][cell, battery[:, j]] for j in range(self.m)], axis=1)
@@ -205,14 +213,18 @@ class LowerBound:
         self.duals = [(mu * f, relaxed.solve(mu * f, root.slot, deadline, keep=True))
                       for f in ((1.0,) + DUAL_SPREAD if refine else (1.0,))]
 
-    def dual_bound(self, slot, cell, aoi, battery) -> np.ndarray:
+    def dual_bound(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray
+                   ) -> np.ndarray:
+        """The dual relaxation's bound for each state, the best of its tables (float)."""
         relaxed = self.relaxed
         index = relaxed.index(cell, aoi)
-        best = np.max([tables[slot - self.first_slot][index] - battery @ mu.astype(np.float32)
+        best = np.max([tables[slot - self.first_slot][index] - battery @ mu
                        for mu, tables in self.duals], axis=0)
         return best + relaxed.uncapped_excess(aoi)
 
-    def __call__(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray):
+    def __call__(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray
+                 ) -> np.ndarray:
+        """The bound for each state of slot `slot` (cell indices, AoI and battery rows)."""
         bound = self.rank(slot, cell, aoi, battery)
         if self.duals:
             dual = self.dual_bound(slot, cell, aoi, battery)
@@ -243,7 +255,8 @@ class _RelaxedProblem:
             self.next_index.append((after - 1) @ self.strides)
         self.allowed = model.transmit_quanta <= model.battery_max[None, :]
 
-    def solve(self, mu: float, first_slot: int, deadline: float | None, keep: bool) -> list[np.ndarray]:
+    def solve(self, mu: np.ndarray, first_slot: int, deadline: float | None, keep: bool
+              ) -> list[np.ndarray]:
         """Tables V_n[cell, capped AoI index] for n = first_slot..tau (only n = first_slot unless
         `keep`), float32 kept below the truth."""
         model = self.model
@@ -288,7 +301,7 @@ class _RelaxedProblem:
 
 def _check(deadline: float | None) -> None:
     if deadline is not None and time.perf_counter() > deadline:
-        raise SolverTimeout("the exact search ran past its time limit")
+        raise _Expired
 
 
 def _row_keys(columns: list[np.ndarray], sizes: list[int], room: int) -> np.ndarray:
@@ -498,18 +511,22 @@ def solve_beam(model: Model, state: State | None = None, *, width: int = DEFAULT
     """Beam search: the best schedule found keeping `width` states per slot (optimal=True only when
     no state was ever dropped for width, which makes it the exact search). Raises SolverTimeout
     past `time_limit_s`; `upper_bound`: only schedules with G <= it are sought."""
+    if width < 1:
+        raise ValueError(f"the beam width must be at least 1, got {width}")
     started = time.perf_counter()
     state = state or model.initial_state()
     trivial = _trivial(model, state, "beam", started)
     if trivial is not None:
         return trivial
-    if width < 1:
-        raise ValueError(f"the beam width must be at least 1, got {width}")
     deadline = None if time_limit_s is None else started + time_limit_s
     weights, unit, integral = cost_units(model)
     best = math.inf if upper_bound is None else _upper_units(upper_bound, unit, integral)
-    actions, _, complete, expanded = _two_beams(model, state, LowerBound(model, weights), width,
-                                                best, deadline, refine=False)
+    try:
+        actions, _, complete, expanded = _two_beams(model, state, LowerBound(model, weights),
+                                                    width, best, deadline, refine=False)
+    except _Expired:
+        raise SolverTimeout(f"the beam search ran past its time limit of {time_limit_s:g} s") \
+            from None
     if actions is None:
         raise ValueError(f"no schedule has G <= {upper_bound}")
     return Solution(_sum_aoi_from(model, state, actions), actions, "beam", complete,
@@ -528,6 +545,18 @@ def solve_exact(model: Model, state: State | None = None, *, time_limit_s: float
     if trivial is not None:
         return trivial
     deadline = None if time_limit_s is None else started + time_limit_s
+    try:
+        actions, expanded = _exact(model, state, upper_bound, beam_width, deadline)
+    except _Expired:
+        raise SolverTimeout(f"the exact search ran past its time limit of {time_limit_s:g} s") \
+            from None
+    return Solution(_sum_aoi_from(model, state, actions), actions, "exact", True,
+                    time.perf_counter() - started, expanded)
+
+
+def _exact(model: Model, state: State, upper_bound: float | None, beam_width: int,
+           deadline: float | None) -> tuple[list[int], int]:
+    """(optimal actions, states expanded) of `solve_exact`."""
     weights, unit, integral = cost_units(model)
     bound = LowerBound(model, weights)
     incumbent, expanded = None, 0
@@ -535,8 +564,7 @@ def solve_exact(model: Model, state: State | None = None, *, time_limit_s: float
         incumbent, best, complete, expanded = _two_beams(model, state, bound, beam_width, math.inf,
                                                          deadline, refine=True)
         if complete:  # the width never bound: that search was exhaustive
-            return Solution(_sum_aoi_from(model, state, incumbent), incumbent, "exact", True,
-                            time.perf_counter() - started, expanded)
+            return incumbent, expanded
     else:
         bound.add_dual(state, deadline, refine=True)
         best = _upper_units(upper_bound, unit, integral)
@@ -545,8 +573,7 @@ def solve_exact(model: Model, state: State | None = None, *, time_limit_s: float
         actions = incumbent
     if actions is None:
         raise ValueError(f"no schedule has G <= {upper_bound}")
-    return Solution(_sum_aoi_from(model, state, actions), actions, "exact", True,
-                    time.perf_counter() - started, expanded + more)
+    return actions, expanded + more
 
 
 def solve(model: Model, method: str = "exact", state: State | None = None, **options) -> Solution:
