@@ -1,8 +1,8 @@
 """Our DQN against Stable-Baselines3's DQN on the same twin, and against the baselines and the beam.
 
-`--mode sb3` (the default): for each scenario (default `paper-1-y5` and `paper-2`) and seed, every learner trains for the same
-budget of environment steps, with the greedy policy's G evaluated every `--eval-interval` steps in
-the scalar twin. Printed per learner: the wall seconds to first reach the exact optimum (median
+`--mode sb3` (the default): for each scenario (default `paper-1-y5` and `paper-2`) and seed, every
+learner trains for the same budget of environment steps, with the greedy policy's G evaluated every
+`--eval-interval` steps in the scalar twin. Printed per learner: the wall seconds to first reach the exact optimum (median
 over seeds), the final greedy G after the budget (and the best one seen), and the training
 throughput (environment steps and gradient steps per second).
 

@@ -4,8 +4,9 @@ A Q-network estimates the cost-to-go Q(s, a) of every action; the UAV takes the 
 least cost. We minimise cost with gamma = 1 over the finite horizon, as the paper: the slot is part
 of the state (through the slack) and every episode ends by slot tau, so the undiscounted sum is
 finite and nothing follows a terminal step. On top of the paper's learner (replay memory,
-epsilon-greedy exploration, a target network) come Double DQN and action masking wherever an action
-is chosen: the exploring action, the greedy action, and the min over next actions in the target.
+epsilon-greedy exploration, a target network) come Double DQN, n-step targets that stop before an
+exploring action, and action masking wherever an action is chosen: the exploring action, the
+greedy action, and the min over next actions in the target.
 
 `DQNConfig` holds the hyperparameters (named sets in `planner/presets.py`), `td_target` and
 `Learner.update` are the learner's core, `DQNPolicy` plays a trained network in the twin.
@@ -38,9 +39,7 @@ class DQNConfig:
     hidden_sizes: tuple[int, ...] = (200,)
     """units of each fully connected hidden layer (the paper: one layer of 200)"""
     learning_rate: float = 3e-3
-    """Adam step size when learning starts"""
-    learning_rate_end: float = 3e-3
-    """Adam step size at total_steps, reached linearly (equal to learning_rate: constant)"""
+    """Adam step size"""
     batch_size: int = 200
     """transitions sampled from the replay memory per gradient step"""
     buffer_size: int = 100_000
@@ -61,8 +60,6 @@ class DQNConfig:
     """exploration probability after the decay"""
     exploration_fraction: float = 0.0
     """fraction of total_steps over which epsilon decays linearly (0: epsilon_end throughout)"""
-    epsilon_ladder: float = 0.0
-    """spread of exploration over the envs (Ape-X): env i explores with epsilon^(1 + ladder i/(B-1))"""
     target_update_interval: int = 1
     """gradient steps between target network updates"""
     target_tau: float = 0.03
@@ -256,13 +253,15 @@ def default_device() -> torch.device:
 class Learner:
     """Online and target Q-networks, their optimiser and the replay memory of one scenario."""
 
-    def __init__(self, model: Model, config: DQNConfig, seed: int, device: torch.device | None = None):
+    def __init__(self, model: Model, config: DQNConfig, seed: int,
+                 device: torch.device | None = None):
         self.config = config
         self.device = device or default_device()
         torch.manual_seed(seed)
         self.online = build_network(model, config).to(self.device)
         self.target = copy.deepcopy(self.online)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, fused=True)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate,
+                                          fused=True)  # one kernel for all parameters
         self.memory = ReplayMemory(config.buffer_size, len(self.online.obs_scale),
                                    model.num_actions, self.device)
         self.generator = torch.Generator(device=self.device)
@@ -271,9 +270,9 @@ class Learner:
         self.window = NStepWindow(config.n_step, config.gamma, config.n_step_greedy_only)
         self.gradient_steps = 0
 
-    def act(self, obs: torch.Tensor, mask: torch.Tensor, epsilon: float | torch.Tensor
+    def act(self, obs: torch.Tensor, mask: torch.Tensor, epsilon: float
             ) -> tuple[torch.Tensor, torch.Tensor]:
-        """epsilon-greedy over A(s(n)): a uniform feasible action with probability epsilon (per row).
+        """epsilon-greedy over A(s(n)): a uniform feasible action with probability epsilon.
 
         Returns the actions and whether each differs from the greedy one (it explored).
         """
@@ -286,7 +285,7 @@ class Learner:
         return actions, actions != greedy
 
     def observe(self, obs, actions, explored, costs, next_obs, next_mask, dones) -> None:
-        """Record one batched step (costs in cost units) in the replay memory, as n-step transitions."""
+        """Record one batched step (costs in cost units) as n-step transitions in the memory."""
         transitions = self.window.push(obs, actions, explored, costs, next_obs, next_mask, dones)
         if transitions is not None:
             self.memory.add(*transitions)
@@ -309,10 +308,6 @@ class Learner:
         if self.gradient_steps % c.target_update_interval == 0:
             self._update_target()
         return loss.detach()
-
-    def set_learning_rate(self, learning_rate: float) -> None:
-        for group in self.optimizer.param_groups:
-            group["lr"] = learning_rate
 
     def _update_target(self) -> None:
         """Polyak averaging: target <- target + target_tau (online - target); 1 copies."""
@@ -368,7 +363,7 @@ class DQNPolicy:
 
     @classmethod
     def from_checkpoint(cls, path, scenario: Scenario | None = None) -> DQNPolicy:
-        """Weights + JSON metadata; refused (CheckpointError) for a scenario they were not trained for."""
+        """Weights + JSON metadata; a CheckpointError for a scenario they were not trained for."""
         state_dict, metadata = load_checkpoint(path)
         if scenario is not None:
             check_scenario(metadata, scenario, metadata["path"])

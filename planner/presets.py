@@ -9,8 +9,9 @@
   is given 500k and 2e6).
 - `default`: the project's, tuned to reach the optimum fastest on a 2-core CPU: 64 parallel
   episodes with one gradient step per 8 transitions, inputs and costs normalised, Double DQN,
-  3-step targets, soft target updates, Adam 3e-3; 10k environment steps per slot of tau, stopping
-  early at a proven optimum.
+  3-step targets that stop before exploring actions, soft target updates, Adam 3e-3. Per
+  scenario: 10k environment steps per slot of tau (stopping early at a proven optimum), a replay
+  memory of 1000 transitions per slot (at least 20k), and epsilon = min(0.5, 5 / tau).
 """
 
 from __future__ import annotations
@@ -23,18 +24,25 @@ from twin.scenario import Scenario
 PAPER = DQNConfig(
     total_steps=500_000, num_envs=1, hidden_sizes=(200,), learning_rate=1e-3, batch_size=200,
     buffer_size=2_000_000, learning_starts=1_000, env_steps_per_gradient_step=1, gamma=1.0,
-    epsilon_start=0.1, epsilon_end=0.1, exploration_fraction=0.0, target_update_interval=1,
+    n_step=1, epsilon_start=0.1, epsilon_end=0.1, exploration_fraction=0.0, target_update_interval=1,
     target_tau=1.0, double_dqn=False, normalize_obs=False, normalize_cost=False, huber=True,
     max_grad_norm=0.0, eval_interval=1_000)
 
 DEFAULT = DQNConfig(
     num_envs=64, hidden_sizes=(200,), learning_rate=3e-3, batch_size=200, buffer_size=100_000,
-    learning_starts=1_000, env_steps_per_gradient_step=8, gamma=1.0, n_step=3, epsilon_start=0.1,
-    epsilon_end=0.1, exploration_fraction=0.0, target_update_interval=1, target_tau=0.03,
-    double_dqn=True, normalize_obs=True, normalize_cost=True, huber=True, max_grad_norm=10.0,
-    eval_interval=4_000)
-# The default run's length grows with the horizon: 10k environment steps per slot of tau.
+    learning_starts=1_000, env_steps_per_gradient_step=8, gamma=1.0, n_step=3,
+    n_step_greedy_only=True, epsilon_start=0.1, epsilon_end=0.1, exploration_fraction=0.0,
+    target_update_interval=1, target_tau=0.03, double_dqn=True, normalize_obs=True,
+    normalize_cost=True, huber=True, max_grad_norm=10.0, eval_interval=4_000)
+# The default run scales with the horizon tau: its length, its replay memory (short horizons learn
+# from fresher transitions) and its exploration (about five exploring actions per episode: a
+# short horizon needs several deviations in one episode to find a better schedule, a long one is
+# spoiled by many).
 DEFAULT_STEPS_PER_SLOT = 10_000
+DEFAULT_BUFFER_PER_SLOT = 1_000
+DEFAULT_MIN_BUFFER = 20_000
+DEFAULT_EXPLORING_ACTIONS_PER_EPISODE = 5.0
+DEFAULT_MAX_EPSILON = 0.5
 
 TRAINING_PRESETS: dict[str, DQNConfig] = {"default": DEFAULT, "paper": PAPER}
 
@@ -51,9 +59,13 @@ def paper_steps(scenario: Scenario) -> tuple[int, int]:
 def preset_config(name: str, scenario: Scenario) -> DQNConfig:
     """The hyperparameters of preset `name` for `scenario`."""
     if name not in TRAINING_PRESETS:
-        raise ValueError(f"unknown training preset {name!r}; known: {', '.join(sorted(TRAINING_PRESETS))}")
+        known = ", ".join(sorted(TRAINING_PRESETS))
+        raise ValueError(f"unknown training preset {name!r}; known: {known}")
     config = TRAINING_PRESETS[name]
     if name == "paper":
         total_steps, buffer_size = paper_steps(scenario)
         return replace(config, total_steps=total_steps, buffer_size=buffer_size)
-    return replace(config, total_steps=DEFAULT_STEPS_PER_SLOT * scenario.tau)
+    epsilon = min(DEFAULT_MAX_EPSILON, DEFAULT_EXPLORING_ACTIONS_PER_EPISODE / scenario.tau)
+    return replace(config, total_steps=DEFAULT_STEPS_PER_SLOT * scenario.tau,
+                   buffer_size=max(DEFAULT_MIN_BUFFER, DEFAULT_BUFFER_PER_SLOT * scenario.tau),
+                   epsilon_start=epsilon, epsilon_end=epsilon)

@@ -89,12 +89,6 @@ def epsilon_at(config: DQNConfig, env_steps: int) -> float:
     return (1.0 - progress) * config.epsilon_start + progress * config.epsilon_end
 
 
-def learning_rate_at(config: DQNConfig, env_steps: int) -> float:
-    """Adam step size: linear from learning_rate to learning_rate_end over total_steps."""
-    progress = min(1.0, env_steps / config.total_steps)
-    return (1.0 - progress) * config.learning_rate + progress * config.learning_rate_end
-
-
 def default_out_dir(scenario: Scenario, preset: str, seed: int, resume: bool) -> Path:
     """runs/SCENARIO__dqn-PRESET__SEED__TIME; with resume, the newest such folder."""
     stem = f"{scenario.name}__dqn-{preset}__{seed}"
@@ -153,7 +147,8 @@ class _Run:
             self.learner.load_state_dict(state["learner"])
         except (KeyError, RuntimeError, ValueError) as exc:
             reason = str(exc).strip().splitlines()[0]
-            raise CheckpointError(f"{path}: does not fit this run's hyperparameters ({reason})") from None
+            raise CheckpointError(f"{path}: does not fit this run's hyperparameters "
+                                  f"({reason})") from None
         self.env_steps = int(state["env_steps"])
         self.best_steps = int(state["best_steps"])
         self.best_weights = state.get("best_weights")
@@ -253,7 +248,7 @@ def train(scenario: str | Scenario, preset: str = "default", steps: int | None =
 
 @contextlib.contextmanager
 def _interrupt_flag():
-    """A first Ctrl-C sets the flag (the loop stops at the end of its iteration); a second one raises."""
+    """A first Ctrl-C sets the flag (the loop stops after its iteration); a second one raises."""
     flag = threading.Event()
     if threading.current_thread() is not threading.main_thread():
         yield flag
@@ -272,7 +267,7 @@ def _interrupt_flag():
 
 
 def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) -> None:
-    """Collect from the batched twin, learn, evaluate; until total_steps, a proven optimum or Ctrl-C."""
+    """Collect from the batched twin, learn, evaluate: to total_steps, a proven optimum or Ctrl-C."""
     config, learner, model = run.config, run.learner, run.model
     env = BatchedAoIEnv(model.scenario, config.num_envs)
     device = learner.device
@@ -283,8 +278,6 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
     new_metrics = not metrics_path.exists()
     next_eval = run.env_steps + config.eval_interval
     next_checkpoint = run.env_steps + config.checkpoint_interval
-    # Ape-X: env i explores with epsilon^(1 + ladder i / (B - 1)); all alike for ladder 0.
-    ladder = 1.0 + config.epsilon_ladder * torch.linspace(0.0, 1.0, config.num_envs, device=device)
 
     from tqdm import tqdm
     bar = tqdm(total=config.total_steps, initial=run.env_steps, unit="step", dynamic_ncols=True,
@@ -297,9 +290,10 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
         while (run.env_steps < config.total_steps and not run.at_optimum()
                and not interrupt.is_set()):
             epsilon = epsilon_at(config, run.env_steps)
-            actions, explored = learner.act(obs, mask, epsilon ** ladder)
+            actions, explored = learner.act(obs, mask, epsilon)
             next_obs_np, reward_np, terminated_np, next_mask_np = env.step(actions.cpu().numpy())
-            next_obs = torch.from_numpy(next_obs_np).to(device, copy=True)  # the env reuses its buffers
+            # copies: the env reuses its buffers, the n-step window keeps steps
+            next_obs = torch.from_numpy(next_obs_np).to(device, copy=True)
             next_mask = torch.from_numpy(next_mask_np).to(device, copy=True)
             costs = torch.from_numpy(-reward_np / learner.cost_unit).to(device, torch.float32)
             dones = torch.from_numpy(terminated_np).to(device, torch.float32)
@@ -309,7 +303,6 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
             bar.update(config.num_envs)
 
             if run.env_steps >= config.learning_starts:
-                learner.set_learning_rate(learning_rate_at(config, run.env_steps))
                 due = (run.env_steps - config.learning_starts) // config.env_steps_per_gradient_step
                 while learner.gradient_steps < due:
                     run.last_loss = learner.update()

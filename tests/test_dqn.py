@@ -8,10 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from torch import nn
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.checkpoint import CheckpointError, load_tensors, save_checkpoint
+from planner.checkpoint import SHIPPED_DIR, CheckpointError, load_tensors, save_checkpoint
 from planner.dqn import (DQNConfig, DQNPolicy, Learner, NStepWindow, QNetwork, ReplayMemory,
                          build_network, greedy_episode, make_dqn_policy, masked_argmin, td_target)
 from planner.policies import run_episode
@@ -145,10 +146,13 @@ def test_update_moves_q_towards_the_target():
     model, learner = learner_for("paper-1-y5", learning_rate=1e-2)
     obs, actions, costs, next_obs, mask, _, discounts = transitions(0, 4, obs_size=5, num_actions=10)
     learner.memory.add(obs, actions, costs, next_obs, mask, torch.ones(4), discounts)  # terminal
-    before = torch.nn.functional.mse_loss(learner.online(obs).gather(1, actions[:, None])[:, 0], costs)
+    def error() -> torch.Tensor:
+        return nn.functional.mse_loss(learner.online(obs).gather(1, actions[:, None])[:, 0], costs)
+
+    before = error()
     for _ in range(100):
         learner.update()
-    after = torch.nn.functional.mse_loss(learner.online(obs).gather(1, actions[:, None])[:, 0], costs)
+    after = error()
     assert learner.gradient_steps == 100
     assert after < before / 100
 
@@ -228,8 +232,23 @@ def test_policy_spec_without_a_path_is_refused():
         make_dqn_policy("dqn:", PRESETS["paper-2"])
 
 
+@pytest.mark.parametrize("name, optimum", [
+    ("paper-1-y5", 14.0), ("paper-1-y6", 15.0), ("paper-1-y7", 18.0), ("paper-1-y8", 22.0),
+    ("paper-1-y9", 30.0), ("paper-1-y10", 31.0), ("paper-2", 82.0)])
+def test_shipped_model_plays_the_exact_optimum(name, optimum):
+    policy = make_dqn_policy("dqn", PRESETS[name])
+    assert run_episode(Model(PRESETS[name]), policy)[0] == optimum
+
+
+def test_shipped_models_are_small_files():
+    sizes = {p.name: p.stat().st_size for p in SHIPPED_DIR.glob("*.pt")}
+    assert {"paper-2.pt", "paper-4-tau100.pt"} <= set(sizes)
+    assert max(sizes.values()) < 64 * 1024
+
+
 def test_scenario_without_a_shipped_model_is_refused_naming_the_shipped_ones():
-    with pytest.raises(CheckpointError, match="no shipped DQN model for scenario 'paper-5-k0'"):
+    with pytest.raises(CheckpointError, match="no shipped DQN model for scenario 'paper-5-k0' "
+                                              r"\(shipped: paper-1-y10, paper-1-y5, .*paper-2"):
         make_dqn_policy("dqn", PRESETS["paper-5-k0"])
 
 

@@ -127,6 +127,13 @@ def test_paper_preset_takes_the_authors_steps_per_scenario():
         ((200,), 1e-3, 200, 0.1)
 
 
+def test_default_preset_scales_length_memory_and_exploration_with_the_horizon():
+    short, long = (preset_config("default", PRESETS[n]) for n in ("paper-1-y5", "paper-4-tau100"))
+    assert (short.total_steps, short.buffer_size, short.epsilon_end) == (100_000, 20_000, 0.5)
+    assert (long.total_steps, long.buffer_size, long.epsilon_end) == (1_000_000, 100_000, 0.05)
+    assert preset_config("default", PRESETS["paper-2"]).epsilon_end == 5 / 16
+
+
 def test_unknown_preset_is_refused():
     with pytest.raises(ValueError, match="unknown training preset 'fast'; known: default, paper"):
         preset_config("fast", PRESETS["paper-2"])
@@ -168,5 +175,6 @@ def test_a_training_recording_holds_the_greedy_g_epsilon_and_loss_on_the_step_ti
     greedy = scalars(rrd, "train/greedy_sum_aoi", timeline="step")
     assert greedy[-1] == (result.env_steps, 14.0)  # the last evaluation found the optimum
     assert [step for step, _ in greedy] == sorted(step for step, _ in greedy)
-    assert {value for _, value in scalars(rrd, "train/epsilon", timeline="step")} == {0.1}
+    epsilon = preset_config("default", PRESETS["paper-1-y5"]).epsilon_end
+    assert {value for _, value in scalars(rrd, "train/epsilon", timeline="step")} == {epsilon}
     assert len(scalars(rrd, "train/loss", timeline="step")) >= 1
