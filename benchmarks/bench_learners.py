@@ -1,24 +1,34 @@
 """Our DQN against Stable-Baselines3's DQN on the same twin, and against the baselines and the beam.
 
 `--mode sb3` (the default): for each scenario (default `paper-1-y5` and `paper-2`) and seed, every
-learner trains for the same budget of environment steps, with the greedy policy's G evaluated every
-`--eval-interval` steps in the scalar twin. Printed per learner: the wall seconds to first reach the exact optimum (median
-over seeds), the final greedy G after the budget (and the best one seen), and the training
-throughput (environment steps and gradient steps per second).
+learner trains for the same budget of environment steps, one run at a time, with the greedy
+policy's G evaluated every `--eval-interval` steps in the scalar twin and once more at the end.
+Printed per seed and per learner: the wall seconds to first reach the exact optimum, the final
+greedy G after the budget (and the best one seen), and the training throughput (environment
+steps and gradient steps per second). Per learner, the median time to the optimum counts a seed
+that never reaches it as +inf; if that median is +inf it is printed as "not reached in BUDGET
+steps (> X s)", X being the median with each unreached seed's whole training time instead (a
+lower bound). Then ours against each SB3 learner: the ratio of the medians and the final G.
+
+Times: wall seconds of training only, for every learner alike. Each greedy evaluation is timed
+and subtracted (from the time to the optimum, the evaluations before it; from the throughput,
+all of them); model construction, the exact optimum's solve and our final checkpoint are not
+timed; our run writes no checkpoint inside the budget (SB3 writes none).
 
 Learners:
 - `ours`: `planner.train.train` with the `default` preset on the batched twin (masked everywhere),
   run for the whole budget (no stop at the optimum).
 - `sb3-default`: `stable_baselines3.DQN("MlpPolicy", env)` with all its defaults, on one
-  `gymnasium.make("twin/AoI-v0")` env.
+  `gymnasium.make("twin/AoI-v0")` env, raw observations and rewards.
 - `sb3-ours`: SB3's DQN with our preset mapped onto its options: net_arch = hidden_sizes,
   learning_rate, batch_size, buffer_size, learning_starts, gamma, n_steps, epsilon
   start/end/fraction, gradient clipping, `num_envs` envs in a DummyVecEnv with
   `num_envs / env_steps_per_gradient_step` gradient steps per vector step, soft target updates
   once per vector step with the tau that mixes as much as ours does over those gradient steps
   (SB3 updates its target between rollouts only), and our observation and cost normalisation as
-  gymnasium wrappers. What cannot be mapped: SB3's DQN is not Double DQN, and its n-step sums do
-  not stop at exploring actions.
+  gymnasium wrappers. What cannot be mapped: SB3's DQN is not Double DQN, its n-step sums do
+  not stop at exploring actions, and it explores a whole vector step at once (one coin for all
+  envs) with actions drawn from the first env's feasible set.
 
 SB3's DQN has no action masking. Both SB3 learners play through `FeasibleActionWrapper`: an
 infeasible choice is played as the same move scheduling nobody when that is feasible, else as
@@ -33,7 +43,7 @@ best known bound (exact optimum within 5 s, else beam search): how far below eac
 and its gap to the bound. Default scenarios: every instance of the paper's scenarios 3, 4 and 5.
 
     python benchmarks/bench_learners.py [--scenarios paper-1-y5,paper-2] [--seeds 5]
-        [--steps paper-1-y5=50000,paper-2=200000] [--learners ours,sb3-default,sb3-ours]
+        [--steps paper-1-y5=100000,paper-2=200000] [--learners ours,sb3-default,sb3-ours]
     python benchmarks/bench_learners.py --mode baselines [--scenarios ...] [--seeds 1]
         [--steps NAME=N,...]
 """
@@ -41,12 +51,14 @@ and its gap to the bound. Default scenarios: every instance of the paper's scena
 from __future__ import annotations
 
 import argparse
+import contextlib
+import csv
 import math
 import statistics
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import gymnasium
@@ -55,14 +67,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import planner.train  # noqa: E402
 import twin  # noqa: E402  registers twin/AoI-v0
 from planner.presets import preset_config  # noqa: E402
 from planner.train import best_known_bound, same_g, train  # noqa: E402
 from twin.env import observation_space  # noqa: E402
 from twin.model import Model  # noqa: E402
-from twin.scenario import PRESETS, load_scenario  # noqa: E402
+from twin.scenario import PRESETS, ScenarioError, load_scenario  # noqa: E402
 
-DEFAULT_STEPS = {"paper-1-y5": 50_000, "paper-2": 200_000}
+DEFAULT_STEPS = {"paper-1-y5": 100_000, "paper-2": 200_000}
 LEARNERS = ("ours", "sb3-default", "sb3-ours")
 
 
@@ -122,6 +135,34 @@ def sb3_greedy_g(agent, env, model: Model) -> float:
     return model.sum_aoi(model.complete(inner.played))
 
 
+@dataclass
+class Evaluations:
+    """The greedy evaluations of one run, timed apart from its training."""
+
+    optimum: float
+    eval_s: float = 0.0
+    first_s: float | None = None  # training seconds (evaluations excluded) to the first optimum
+    first_steps: int | None = None
+    final_g: float = math.inf
+    best_g: float = math.inf
+
+    def record(self, sum_aoi: float, seconds: float, env_steps: int, elapsed_s: float) -> None:
+        """One evaluation of G: `seconds` long, begun `elapsed_s` into training (evaluations too)."""
+        if self.first_s is None and (same_g(sum_aoi, self.optimum) or sum_aoi < self.optimum):
+            self.first_s, self.first_steps = elapsed_s - self.eval_s, env_steps
+        self.eval_s += seconds
+        self.final_g, self.best_g = sum_aoi, min(self.best_g, sum_aoi)
+
+
+def run_result(evaluations: Evaluations, total_s: float, env_steps: int,
+               gradient_steps: int) -> dict:
+    train_s = max(total_s - evaluations.eval_s, 1e-9)
+    return {"first_s": evaluations.first_s, "first_steps": evaluations.first_steps,
+            "final_g": evaluations.final_g, "best_g": evaluations.best_g, "train_s": train_s,
+            "eval_s": evaluations.eval_s, "env_sps": env_steps / train_s,
+            "grad_sps": gradient_steps / train_s}
+
+
 def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int,
             optimum: float) -> dict:
     from stable_baselines3 import DQN
@@ -149,58 +190,133 @@ def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int,
                     max_grad_norm=ours.max_grad_norm or math.inf, device="cpu")
     else:
         agent = DQN("MlpPolicy", make_env(name, False, cost_unit), seed=seed, device="cpu")
+    evaluations = Evaluations(optimum)
 
     class Greedy(BaseCallback):
         def _on_training_start(self):
             self.started = time.perf_counter()
             self.next_eval = eval_interval
-            self.first = None
-            self.last = self.best = math.inf
-            self.eval_s = 0.0
 
         def _on_step(self):
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += eval_interval
-                self.last = sb3_greedy_g(self.model, eval_env, model)
-                self.best = min(self.best, self.last)
-                if self.first is None and same_g(self.last, optimum):
-                    self.first = time.perf_counter() - self.started
+                now = time.perf_counter()
+                sum_aoi = sb3_greedy_g(self.model, eval_env, model)
+                evaluations.record(sum_aoi, time.perf_counter() - now, self.num_timesteps,
+                                   now - self.started)
             return True
 
     callback = Greedy()
     torch.set_num_threads(1)
     agent.learn(total_timesteps=steps, callback=callback)
-    seconds = time.perf_counter() - callback.started
-    last = sb3_greedy_g(agent, eval_env, model)
-    return {"first_s": callback.first, "final_g": last, "best_g": min(callback.best, last),
-            "env_sps": agent.num_timesteps / seconds, "grad_sps": agent._n_updates / seconds}
+    now = time.perf_counter()
+    # the final evaluation after the budget, as ours makes one at its last step
+    evaluations.record(sb3_greedy_g(agent, eval_env, model), time.perf_counter() - now,
+                       agent.num_timesteps, now - callback.started)
+    return run_result(evaluations, time.perf_counter() - callback.started, agent.num_timesteps,
+                      agent._n_updates)
+
+
+@contextlib.contextmanager
+def timed_greedy_episodes():
+    """Times the greedy evaluations `planner.train.train` runs: yields their (seconds, G) list."""
+    calls: list[tuple[float, float]] = []
+    original = planner.train.greedy_episode
+
+    def timed(network, model):
+        now = time.perf_counter()
+        result = original(network, model)
+        calls.append((time.perf_counter() - now, result[0]))
+        return result
+
+    planner.train.greedy_episode = timed  # train() times its evaluations with its training
+    try:
+        yield calls
+    finally:
+        planner.train.greedy_episode = original
 
 
 def run_ours(name: str, steps: int, seed: int, eval_interval: int, optimum: float) -> dict:
     scenario = load_scenario(name)
+    # no checkpoint inside the budget (SB3 writes none); the one after it is not timed
     config = replace(preset_config("default", scenario), total_steps=steps,
-                     eval_interval=eval_interval, stop_at_optimum=False)
-    with tempfile.TemporaryDirectory() as out:
+                     eval_interval=eval_interval, stop_at_optimum=False,
+                     checkpoint_interval=steps + 1)
+    with tempfile.TemporaryDirectory() as out, timed_greedy_episodes() as calls:
         result = train(scenario, seed=seed, out_dir=out, progress=False, config=config,
                        bound=(optimum, True))
-        rows = (Path(out) / "metrics.csv").read_text().splitlines()
-    final_g = float(rows[-1].split(",")[5])
-    return {"first_s": result.seconds_to_bound, "final_g": final_g, "best_g": result.sum_aoi,
-            "env_sps": result.env_steps_per_s, "grad_sps": result.gradient_steps_per_s}
+        with open(Path(out) / "metrics.csv", newline="") as metrics:
+            rows = list(csv.DictReader(metrics))
+    evaluations = Evaluations(optimum)
+    for row, (seconds, sum_aoi) in zip(rows, calls, strict=True):
+        # wall_s: the training seconds when this evaluation began, earlier evaluations included
+        evaluations.record(sum_aoi, seconds, int(row["env_steps"]), float(row["wall_s"]))
+    return run_result(evaluations, result.train_seconds, result.env_steps, result.gradient_steps)
 
 
-def summary(runs: list[dict]) -> str:
-    firsts = [r["first_s"] for r in runs]
-    reached = [t for t in firsts if t is not None]
-    median = statistics.median([t if t is not None else math.inf for t in firsts])
-    median_text = f"{median:7.1f} s" if math.isfinite(median) else "    never"
-    finals = " ".join(f"{r['final_g']:g}" for r in runs)
-    bests = " ".join(f"{r['best_g']:g}" for r in runs)
-    env_sps = statistics.median(r["env_sps"] for r in runs)
-    grad_sps = statistics.median(r["grad_sps"] for r in runs)
-    return (f"to optimum {median_text} (reached {len(reached)}/{len(runs)}: "
-            f"{' '.join(f'{t:.1f}' for t in reached)})  final G [{finals}]  best G [{bests}]  "
-            f"{env_sps:,.0f} env steps/s  {grad_sps:,.0f} gradient steps/s")
+def not_reached(steps: int, train_s: float) -> str:
+    return f"not reached in {steps} steps (> {train_s:.1f} s)"
+
+
+def time_to_optimum(runs: list[dict]) -> tuple[float, float]:
+    """(median seconds to the optimum with an unreached seed as +inf, a lower bound of it).
+
+    The bound counts an unreached seed as its whole training time, which it would have exceeded.
+    """
+    median = statistics.median(r["first_s"] if r["first_s"] is not None else math.inf
+                               for r in runs)
+    bound = statistics.median(r["first_s"] if r["first_s"] is not None else r["train_s"]
+                              for r in runs)
+    return median, bound
+
+
+def median_text(runs: list[dict], steps: int) -> str:
+    median, bound = time_to_optimum(runs)
+    return f"{median:.1f} s" if math.isfinite(median) else not_reached(steps, bound)
+
+
+def seed_lines(learner: str, runs: list[dict], steps: int) -> list[str]:
+    lines = []
+    for seed, r in enumerate(runs):
+        first = (f"{r['first_s']:.1f} s at {r['first_steps']} steps" if r["first_s"] is not None
+                 else not_reached(steps, r["train_s"]))
+        lines.append(f"    {learner:<12} seed {seed}  to optimum {first:<38} "
+                     f"final G {r['final_g']:<7g} best G {r['best_g']:<7g} "
+                     f"train {r['train_s']:6.1f} s  eval {r['eval_s']:5.1f} s"
+                     f"  {r['env_sps']:7,.0f} env steps/s  {r['grad_sps']:6,.0f} gradient steps/s")
+    return lines
+
+
+def summary(learner: str, runs: list[dict], steps: int) -> str:
+    reached = sum(r["first_s"] is not None for r in runs)
+    finals = [r["final_g"] for r in runs]
+    return (f"  {learner:<12} to optimum (median) {median_text(runs, steps)}, reached "
+            f"{reached}/{len(runs)} seeds; final G median {statistics.median(finals):g}, worst "
+            f"{max(finals):g}; median {statistics.median(r['env_sps'] for r in runs):,.0f} env "
+            f"steps/s, {statistics.median(r['grad_sps'] for r in runs):,.0f} gradient steps/s")
+
+
+def comparison(results: dict[str, list[dict]]) -> list[str]:
+    """Ours against each SB3 learner: how many times sooner at the optimum, and the final G."""
+    if "ours" not in results:
+        return []
+    ours_median, _ = time_to_optimum(results["ours"])
+    ours_worst = max(r["final_g"] for r in results["ours"])
+    lines = []
+    for learner, runs in results.items():
+        if learner == "ours":
+            continue
+        median, bound = time_to_optimum(runs)
+        if not math.isfinite(ours_median):
+            speed = "ours does not reach the optimum (median)"
+        elif math.isfinite(median):
+            speed = f"ours {median / ours_median:.1f}x sooner at the optimum (medians)"
+        else:
+            speed = f"ours > {bound / ours_median:.1f}x sooner at the optimum (medians)"
+        finals = [r["final_g"] for r in runs]
+        lines.append(f"  ours vs {learner}: {speed}; final G: ours worst {ours_worst:g}, "
+                     f"{learner} best {min(finals):g}, median {statistics.median(finals):g}")
+    return lines
 
 
 def versus_baselines(names: list[str], seeds: int, budgets: dict[str, int]) -> None:
@@ -245,35 +361,52 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--learners", default=",".join(LEARNERS))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # as our preset: small networks run fastest on one thread
-    budgets = {k: int(v) for k, v in (item.split("=") for item in (args.steps or "").split(",")
-                                      if item)}
+    try:
+        budgets = {k: int(v) for k, v in (item.split("=") for item in (args.steps or "").split(",")
+                                          if item)}
+    except ValueError:
+        parser.error(f"--steps {args.steps!r}: expected NAME=N,... with integer N")
     if args.mode == "baselines":
         names = (args.scenarios.split(",") if args.scenarios else
                  [n for n in PRESETS if n.startswith(("paper-3-", "paper-4-", "paper-5-"))])
         versus_baselines(names, args.seeds or 1, budgets)
         return 0
-    budgets = budgets or dict(DEFAULT_STEPS)
+    budgets = {**DEFAULT_STEPS, **budgets}
     args.scenarios = args.scenarios or "paper-1-y5,paper-2"
     args.seeds = args.seeds or 5
     learners = args.learners.split(",")
     unknown = set(learners) - set(LEARNERS)
     if unknown:
         parser.error(f"unknown learners {sorted(unknown)}; known: {', '.join(LEARNERS)}")
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; "
-          f"{args.seeds} seeds; greedy G every {args.eval_interval} env steps")
+    try:
+        for name in args.scenarios.split(","):
+            load_scenario(name)
+    except ScenarioError as exc:
+        parser.error(str(exc))
+    if any(learner.startswith("sb3") for learner in learners):
+        try:
+            import stable_baselines3  # noqa: F401
+        except ImportError:
+            parser.error("the SB3 learners need the bench extra: pip install stable-baselines3")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); {args.seeds} seeds; "
+          f"greedy G every {args.eval_interval} env steps; times are training wall seconds, "
+          "greedy evaluations excluded for every learner")
     for name in args.scenarios.split(","):
         optimum, optimal = best_known_bound(Model(load_scenario(name)))
         steps = budgets.get(name, 200_000)
         print(f"\n{name}: optimum G = {optimum:g}{'' if optimal else ' (beam, not proved)'}; "
-              f"budget {steps} env steps")
+              f"budget {steps} env steps", flush=True)
+        results: dict[str, list[dict]] = {}
         for learner in learners:
-            runs = []
+            runs = results[learner] = []
             for seed in range(args.seeds):
                 if learner == "ours":
                     runs.append(run_ours(name, steps, seed, args.eval_interval, optimum))
                 else:
                     runs.append(run_sb3(name, learner, steps, seed, args.eval_interval, optimum))
-            print(f"  {learner:<12} {summary(runs)}", flush=True)
+            print("\n".join(seed_lines(learner, runs, steps)), flush=True)
+        print("\n".join([summary(learner, runs, steps) for learner, runs in results.items()]
+                        + comparison(results)), flush=True)
     return 0
 
 

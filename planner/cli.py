@@ -12,6 +12,7 @@ import sys
 import time
 from importlib import metadata
 
+from planner.reproduce import FIGURES as REPRODUCE_FIGURES
 from planner.train_args import add_train_arguments
 from twin.model import InfeasibleAction, Model
 from twin.scenario import PRESETS, ScenarioError, load_scenario
@@ -61,6 +62,15 @@ def _record_episode(args, model: Model, actions: list[int], policy: str) -> None
     record_trace(args.rrd, model, states, actions, costs, policy=policy, spawn=args.spawn)
 
 SCENARIO_HELP = ("a preset name (`planner scenarios` lists them) or a path to a scenario YAML file")
+
+
+def _add_pool_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the trials of a sweep run: --workers N here, or --ray ADDRESS."""
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="trials run at once on this machine (default: its cores)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run the trials as Ray tasks: auto (the running cluster), ray://HOST:PORT "
+                        "(Ray Client) or local (start Ray here); needs the ray extra")
 
 
 def _print_json(obj) -> None:
@@ -213,7 +223,7 @@ def cmd_fly(args) -> int:
         options = FlightOptions(mode=args.mode, speedup_hint=args.speedup)
         summary = fly(model, policy, link, options, seed=args.seed, recorder=recorder, log=log)
     if args.json:
-        _print_json(summary.to_json())
+        _print_json({"policy": policy.name, **summary.to_json()})
         return 0
     late = ", ".join(map(str, summary.late_slots)) or "none"
     print(f"flown G = {_fmt(summary.sum_aoi)} (the twin predicted {_fmt(summary.predicted_sum_aoi)} "
@@ -225,6 +235,25 @@ def cmd_fly(args) -> int:
 def _cmd_train(args) -> int:
     from planner.train import cmd_train
     return cmd_train(args)
+
+
+def _cmd_sweep(args) -> int:
+    from planner.sweep import SpecError, SweepError, cmd_sweep
+    try:
+        return cmd_sweep(args)
+    except (SpecError, SweepError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _cmd_reproduce(args) -> int:
+    from planner.reproduce import cmd_reproduce
+    from planner.sweep import SpecError, SweepError
+    if args.workers is not None and args.workers < 1:
+        raise UsageError("--workers must be at least 1")
+    try:
+        return cmd_reproduce(args)
+    except (SpecError, SweepError) as exc:
+        raise UsageError(str(exc)) from None
 
 
 def default_fly_policy(model: Model) -> str:
@@ -329,6 +358,42 @@ def build_parser() -> argparse.ArgumentParser:
     add_train_arguments(p)
     p.set_defaults(func=_cmd_train)
 
+    p = sub.add_parser("sweep", help="run scenarios x seeds x hyperparameters as stored trials",
+                       description="Every trial of SPEC (training and evaluation runs) on a "
+                                   "process pool over this machine's cores, or as Ray tasks; each "
+                                   "one stored in DIR/sweep.db as it ends. Ctrl-C keeps what is "
+                                   "stored; --resume runs the rest. The spec format: "
+                                   "examples/sweeps/paper-4.yaml, `pydoc planner.sweep`.")
+    p.add_argument("spec", nargs="?", metavar="SPEC.yaml",
+                   help="the sweep spec (not needed with --report)")
+    _add_pool_arguments(p)
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="the sweep's folder (default: sweeps/NAME, NAME the spec's name)")
+    p.add_argument("--resume", action="store_true",
+                   help="run only the trials DIR does not hold as done")
+    p.add_argument("--report", default=None, metavar="DIR",
+                   help="print the sweep in DIR as a markdown table and write its plots there")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("reproduce", help="the paper's figures (3, 4, 5a-c) as PNG, CSV and markdown",
+                       description="Run the paper's figures through `planner sweep` and write "
+                                   "OUT/FIGURE.png, .csv and .md, and OUT/README.md with every "
+                                   "table: fig3 (DQN convergence on paper-1-y5..y10, 5 seeds, the "
+                                   "exact optimum as a line), fig4 (the paper-2 route, scheduled "
+                                   "updates marked), fig5a/b/c (G of the DQN, distance-based, "
+                                   "random walk and the exact or beam bound against e_max, tau "
+                                   "and the spread k). The sweeps live in OUT/sweeps/: a stopped "
+                                   "run resumes where it stopped.")
+    p.add_argument("--figure", default="all", choices=("all", *REPRODUCE_FIGURES),
+                   help="one figure, or all of them (default)")
+    p.add_argument("--out", default="reproduce", metavar="DIR",
+                   help="where the figures go (default: reproduce/)")
+    p.add_argument("--quick", action="store_true",
+                   help="two instances per figure, tiny budgets, one seed: checks the pipeline in "
+                        "about a minute; the figures mean nothing")
+    _add_pool_arguments(p)
+    p.set_defaults(func=_cmd_reproduce)
+
     p = sub.add_parser("sitl", help="run the embedded MAVLink vehicle (ArduCopter conventions)",
                        description="A simulated quadrotor speaking MAVLink as ArduCopter SITL does "
                                    "(modes, arming, take-off, GUIDED, missions in AUTO, telemetry), "
@@ -376,7 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wait this long for the vehicle's heartbeat (default 10)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
     p.add_argument("--json", action="store_true",
-                   help="print the summary {sum_aoi, predicted_sum_aoi, late_slots, "
+                   help="print the summary {policy, sum_aoi, predicted_sum_aoi, late_slots, "
                         "mission_seconds, route} as JSON (progress goes to stderr)")
     _add_recording_arguments(p)
     p.set_defaults(func=cmd_fly)

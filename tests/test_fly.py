@@ -52,6 +52,17 @@ def fly(*args: str, timeout: float = 180, speedup: str = SPEEDUP) -> subprocess.
                           timeout=timeout)
 
 
+def test_the_main_job_flies_the_shipped_dqn_on_the_embedded_vehicle():
+    """`planner fly --twin` as the README runs it: no policy named, the shipped paper-2 model."""
+    result = subprocess.run(PLANNER + ["fly", "--twin", "--speedup", SPEEDUP, "--json"],
+                            capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["policy"] == "dqn"
+    assert summary["sum_aoi"] == summary["predicted_sum_aoi"] == 82
+    assert summary["late_slots"] == []
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))

@@ -114,13 +114,17 @@ _NODE_KEYS = {"cell", "battery_quanta", "aoi_max", "weight"}
 _RADIO_KEYS = {f.name for f in dataclasses.fields(Radio)}
 
 
-class _Checker:
+class FieldChecker:
+    """Builds the one-line errors of a file's fields: "SOURCE: field 'x': expected ..., got ..."."""
+
+    error: type[ValueError] = ScenarioError
+
     def __init__(self, source: str):
         self.source = source
 
-    def fail(self, field: str, expected: str, got: Any = dataclasses.MISSING) -> ScenarioError:
+    def fail(self, field: str, expected: str, got: Any = dataclasses.MISSING) -> ValueError:
         got_text = "" if got is dataclasses.MISSING else f", got {got!r}"
-        return ScenarioError(f"{self.source}: field '{field}': expected {expected}{got_text}")
+        return self.error(f"{self.source}: field '{field}': expected {expected}{got_text}")
 
     def integer(self, value: Any, field: str, minimum: int | None = None) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -166,7 +170,7 @@ class _Checker:
 
 def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None = None) -> Scenario:
     """Validate a mapping in the YAML format and build the `Scenario`."""
-    check = _Checker(source)
+    check = FieldChecker(source)
     check.keys(data, _TOP_KEYS, "", _REQUIRED)
     grid_size = check.integer(data["grid_size"], "grid_size", minimum=1)
     cell_size_m = check.number(data["cell_size_m"], "cell_size_m", positive=True)
