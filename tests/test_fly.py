@@ -21,11 +21,16 @@ OPTIMAL_ROUTE = ([[0, 5], [0, 6], [0, 7], [0, 8]] + [[x, 8] for x in range(1, 9)
 PLANNER = [sys.executable, "-m", "planner.cli"]
 
 
+def default_sigint() -> None:
+    """Ctrl-C as at a terminal, even where the suite runs with SIGINT ignored (a background job)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_sitl(listen: str, *extra: str, speedup: str = SPEEDUP) -> tuple[subprocess.Popen, str]:
     """`planner sitl` in its own process; returns it and the URL it reports."""
     proc = subprocess.Popen(PLANNER + ["sitl", "paper-2", "--listen", listen, "--speedup", speedup,
                                        *extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+                            text=True, preexec_fn=default_sigint)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
@@ -192,7 +197,8 @@ def test_ctrl_c_during_a_flight_lands_the_vehicle():
                                            "--connect", f"udpout:127.0.0.1:{vehicle.port}",
                                            "--speedup", "20"],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                                preexec_fn=default_sigint)
         lines = []
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:

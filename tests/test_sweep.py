@@ -72,9 +72,15 @@ def wait_for(condition, what: str) -> None:
         time.sleep(0.05)
 
 
+def default_sigint() -> None:
+    """Ctrl-C as at a terminal, even where the suite runs with SIGINT ignored (a background job)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def sweep_process(*argv) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "planner.cli", "sweep", *map(str, argv)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_sigint)
 
 
 @pytest.fixture(scope="module")
