@@ -506,6 +506,26 @@ def _two_beams(model: Model, state: State, bound: LowerBound, width: int, best: 
     return (actions if better is None else better), best, False, expanded + more
 
 
+def _solve(model: Model, state: State | None, method: str, time_limit_s: float | None,
+           search) -> Solution:
+    """The frame of both solvers: the trivial cases, the deadline, the timeout, G from the actions.
+
+    `search(state, deadline)` returns (actions, optimal, states expanded)."""
+    started = time.perf_counter()
+    state = state or model.initial_state()
+    trivial = _trivial(model, state, method, started)
+    if trivial is not None:
+        return trivial
+    deadline = None if time_limit_s is None else started + time_limit_s
+    try:
+        actions, optimal, expanded = search(state, deadline)
+    except _Expired:
+        raise SolverTimeout(f"the {method} search ran past its time limit of {time_limit_s:g} s") \
+            from None
+    return Solution(_sum_aoi_from(model, state, actions), actions, method, optimal,
+                    time.perf_counter() - started, expanded)
+
+
 def solve_beam(model: Model, state: State | None = None, *, width: int = DEFAULT_BEAM_WIDTH,
                time_limit_s: float | None = None, upper_bound: float | None = None) -> Solution:
     """Beam search: the best schedule found keeping `width` states per slot (optimal=True only when
@@ -513,24 +533,17 @@ def solve_beam(model: Model, state: State | None = None, *, width: int = DEFAULT
     past `time_limit_s`; `upper_bound`: only schedules with G <= it are sought."""
     if width < 1:
         raise ValueError(f"the beam width must be at least 1, got {width}")
-    started = time.perf_counter()
-    state = state or model.initial_state()
-    trivial = _trivial(model, state, "beam", started)
-    if trivial is not None:
-        return trivial
-    deadline = None if time_limit_s is None else started + time_limit_s
-    weights, unit, integral = cost_units(model)
-    best = math.inf if upper_bound is None else _upper_units(upper_bound, unit, integral)
-    try:
+
+    def search(state: State, deadline: float | None) -> tuple[list[int], bool, int]:
+        weights, unit, integral = cost_units(model)
+        best = math.inf if upper_bound is None else _upper_units(upper_bound, unit, integral)
         actions, _, complete, expanded = _two_beams(model, state, LowerBound(model, weights),
                                                     width, best, deadline, refine=False)
-    except _Expired:
-        raise SolverTimeout(f"the beam search ran past its time limit of {time_limit_s:g} s") \
-            from None
-    if actions is None:
-        raise ValueError(f"no schedule has G <= {upper_bound}")
-    return Solution(_sum_aoi_from(model, state, actions), actions, "beam", complete,
-                    time.perf_counter() - started, expanded)
+        if actions is None:
+            raise ValueError(f"no schedule has G <= {upper_bound}")
+        return actions, complete, expanded
+
+    return _solve(model, state, "beam", time_limit_s, search)
 
 
 def solve_exact(model: Model, state: State | None = None, *, time_limit_s: float | None = None,
@@ -539,19 +552,19 @@ def solve_exact(model: Model, state: State | None = None, *, time_limit_s: float
     bound pruning. Raises SolverTimeout past `time_limit_s`, or when one slot would need more than
     EXACT_STATE_LIMIT states. `upper_bound`: a G known to be achievable (default: the beam
     searches' of `beam_width`)."""
-    started = time.perf_counter()
-    state = state or model.initial_state()
-    trivial = _trivial(model, state, "exact", started)
-    if trivial is not None:
-        return trivial
-    deadline = None if time_limit_s is None else started + time_limit_s
-    try:
+    def search(state: State, deadline: float | None) -> tuple[list[int], bool, int]:
         actions, expanded = _exact(model, state, upper_bound, beam_width, deadline)
-    except _Expired:
-        raise SolverTimeout(f"the exact search ran past its time limit of {time_limit_s:g} s") \
-            from None
-    return Solution(_sum_aoi_from(model, state, actions), actions, "exact", True,
-                    time.perf_counter() - started, expanded)
+        return actions, True, expanded
+
+    return _solve(model, state, "exact", time_limit_s, search)
+
+
+def solve_best_known(model: Model, exact_time_limit_s: float) -> Solution:
+    """The exact optimum if it is proven within `exact_time_limit_s`, else the beam search's."""
+    try:
+        return solve_exact(model, time_limit_s=exact_time_limit_s)
+    except SolverTimeout:
+        return solve_beam(model)
 
 
 def _exact(model: Model, state: State, upper_bound: float | None, beam_width: int,

@@ -476,17 +476,15 @@ def _warm_up() -> None:
 
 def _run_bound(job: _BoundJob) -> dict:
     from planner.baselines import DEFAULT_EXACT_TIME_LIMIT_S
-    from planner.solver import SolverTimeout, solve_beam, solve_exact
+    from planner.solver import solve_beam, solve_best_known, solve_exact
     from planner.train import EXACT_BOUND_TIME_LIMIT_S
     from twin.model import Model
     started = time.perf_counter()
     model = Model(_scenario_of(job))
     solved = {}
     if job.mode == "auto":
-        try:
-            solved["exact"] = solve_exact(model, time_limit_s=EXACT_BOUND_TIME_LIMIT_S)
-        except SolverTimeout:
-            solved["beam"] = solve_beam(model)
+        solution = solve_best_known(model, EXACT_BOUND_TIME_LIMIT_S)
+        solved[solution.method] = solution
     elif job.mode in SOLVER_POLICIES:
         solved[job.mode] = (solve_exact if job.mode == "exact" else solve_beam)(model)
     bound = next(iter(solved.values()), None)
@@ -942,6 +940,13 @@ def _policies_of(rows: list[dict]) -> list[str]:
     return [p for p in POLICY_NAMES if p in seen]
 
 
+def markdown_table(header: list[str], rows: list[list]) -> list[str]:
+    """The lines of a markdown table; each cell is str()-ed, its | escaped."""
+    def line(cells: list) -> str:
+        return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+    return [line(header), "|" + "---|" * len(header), *map(line, rows)]
+
+
 def report(out_dir) -> str:
     """The stored trials as a markdown table; writes out_dir/report-FAMILY.png, G per policy
     against the scenario, one plot per scenario family (paper-4-tau10..: G against tau)."""
@@ -956,20 +961,19 @@ def report(out_dir) -> str:
     header = (["trial", "scenario", "seed", "preset", "hyperparameters"]
               + [f"G {p}" for p in policies] + ["bound", "env steps", "seconds", "attempts",
                                                 "status"])
-    lines.append("| " + " | ".join(header) + " |")
-    lines.append("|" + "---|" * len(header))
+    cells = []
     for row in rows:
         bound = "-" if row["bound"] is None else (
             f"{row['bound']:.6g} ({row['bound_method']}"
             f"{', optimal' if row['bound_optimal'] and row['bound_method'] != 'exact' else ''})")
         status = row["status"] if row["error"] is None else f"{row['status']}: {row['error']}"
-        cells = ([row["key"], row["scenario"], str(row["seed"]), row["preset"] or "-",
-                  _hyperparameters_text(row)]
-                 + [_g(row["sum_aoi"].get(p)) for p in policies]
-                 + [bound, "-" if row["env_steps"] is None else str(row["env_steps"]),
-                    "-" if row["seconds"] is None else f"{row['seconds']:.1f}",
-                    str(row["attempts"]), status])
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+        cells.append([row["key"], row["scenario"], row["seed"], row["preset"] or "-",
+                      _hyperparameters_text(row)]
+                     + [_g(row["sum_aoi"].get(p)) for p in policies]
+                     + [bound, "-" if row["env_steps"] is None else row["env_steps"],
+                        "-" if row["seconds"] is None else f"{row['seconds']:.1f}",
+                        row["attempts"], status])
+    lines += markdown_table(header, cells)
     plots = _plot(out, [row for row in rows if row["status"] == "done"], policies)
     if plots:
         lines += ["", "Plots: " + ", ".join(str(p) for p in plots)]

@@ -64,14 +64,9 @@ class TrainResult:
 def best_known_bound(model: Model, time_limit_s: float = EXACT_BOUND_TIME_LIMIT_S
                      ) -> tuple[float | None, bool]:
     """(G, proven optimal): the exact optimum if found in time, else the beam search's G."""
-    try:
-        from planner.solver import SolverTimeout, solve_beam, solve_exact
-    except ImportError:
-        return None, False
-    try:
-        return solve_exact(model, time_limit_s=time_limit_s).sum_aoi, True
-    except SolverTimeout:
-        return solve_beam(model).sum_aoi, False
+    from planner.solver import solve_best_known
+    solution = solve_best_known(model, time_limit_s)
+    return solution.sum_aoi, solution.optimal
 
 
 def same_g(a: float, b: float) -> bool:
