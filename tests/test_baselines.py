@@ -1,7 +1,5 @@
 """The baseline policies and the solver policies: their rules, exact G values, and feasibility."""
 
-import functools
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -11,6 +9,7 @@ from planner.baselines import (BeamPolicy, DistancePolicy, ExactPolicy, RandomWa
                                make_policy)
 from planner.policies import run_episode
 from planner.solver import solve_exact
+from test_solver import exhaustive_cost_to_go
 from twin.model import Model, State, theorem1_bounds
 from twin.scenario import load_scenario, scenario_from_dict
 
@@ -160,18 +159,6 @@ def test_exact_policy_plays_the_optimal_schedule():
 
 def test_beam_policy_plays_the_beam_schedule():
     assert run_episode(paper("paper-1-y8"), BeamPolicy())[0] == 22
-
-
-def exhaustive_cost_to_go(model: Model):
-    @functools.lru_cache(maxsize=None)
-    def value(state: State) -> float:
-        if model.done(state):
-            return 0.0
-        if model.arrived(state):
-            return model.tail_cost(state)
-        return min(cost + value(nxt) for nxt, cost in
-                   (model.step(state, a, check=False) for a in model.feasible_actions(state)))
-    return value
 
 
 def test_exact_policy_plans_again_after_the_flight_deviates():

@@ -25,6 +25,7 @@ from planner.presets import preset_config
 from planner.sweep import (RAY_MISSING, SpecError, expand_trials, load_spec, read_results, report,
                            run_sweep, spec_from_dict, spec_hash)
 from planner.train import train
+from test_fly import default_sigint
 from twin.model import Model
 from twin.scenario import PRESETS
 
@@ -70,11 +71,6 @@ def wait_for(condition, what: str) -> None:
         if time.monotonic() > deadline:
             raise AssertionError(f"gave up waiting for {what}")
         time.sleep(0.05)
-
-
-def default_sigint() -> None:
-    """Ctrl-C as at a terminal, even where the suite runs with SIGINT ignored (a background job)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def sweep_process(*argv) -> subprocess.Popen:
