@@ -47,12 +47,12 @@ class Figure:
 
 def _paper1(quick: bool) -> dict:
     names = ["paper-1-y5", "paper-1-y10"] if quick else [f"paper-1-y{y}" for y in range(5, 11)]
-    return {"name": "fig3", "scenarios": names, "seeds": 1 if quick else 5, "policies": ["dqn"],
-            "bound": "exact", "train": _train(quick, None)}
+    return {"name": "fig3", "scenarios": names, "seeds": QUICK["seeds"] if quick else 5,
+            "policies": ["dqn"], "bound": "exact", "train": _train(quick, None)}
 
 
 def _paper2(quick: bool) -> dict:
-    return {"name": "fig4", "scenarios": ["paper-2"], "seeds": 1 if quick else 5,
+    return {"name": "fig4", "scenarios": ["paper-2"], "seeds": QUICK["seeds"] if quick else 5,
             "policies": ["dqn", "distance"], "bound": "exact", "train": _train(quick, None)}
 
 
@@ -92,9 +92,8 @@ def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
 
 
 def _markdown(header: list[str], rows: list[list]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
-    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
+    from planner.sweep import markdown_table
+    return "\n".join(markdown_table(header, rows)) + "\n"
 
 
 def _g(value: float | None) -> str:

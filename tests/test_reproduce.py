@@ -34,7 +34,7 @@ def test_every_figure_is_a_png_a_csv_and_a_table(quick):
         assert len(rows_of(out / f"{name}.csv")) >= 2
         text = (out / f"{name}.md").read_text()
         assert text.startswith(f"## {FIGURE_TABLE[name].title}\n")
-        assert name == "fig4" or text.count("\n| ") >= 3  # header, rule, rows (fig4: maybe none)
+        assert name == "fig4" or text.count("\n|---|") == 1 and text.count("\n| ") >= 3
     index = (out / "README.md").read_text()
     assert all(f"({name}.png)" in index for name in FIGURES)
 
@@ -62,7 +62,7 @@ def test_fig4_route_is_the_stored_policy_flown_in_the_twin(quick):
     g = f"{row['sum_aoi']['dqn']:.2f}".rstrip("0").rstrip(".")
     assert f"DQN G = {g} (seed 0)" in text
     if scheduled:
-        assert len(scheduled) == text.count("\n| ") - 2  # the table: header, rule, a row each
+        assert len(scheduled) == text.count("\n| ") - 1  # the table: header, a row each
     else:
         assert "The route schedules no update." in text
 
