@@ -34,8 +34,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from planner.recorder import RecorderError
     from planner.checkpoint import CheckpointError
     from planner.simulate import ActionsFileError
+    from planner.sweep import SpecError, SweepError
     from twin.vehicle import VehicleError
-    return USER_ERRORS + (ActionsFileError, RecorderError, VehicleError, WplError, CheckpointError)
+    return USER_ERRORS + (ActionsFileError, RecorderError, VehicleError, WplError, CheckpointError,
+                          SpecError, SweepError)
 
 
 def _flight_errors() -> tuple[type[BaseException], ...]:
@@ -238,22 +240,15 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from planner.sweep import SpecError, SweepError, cmd_sweep
-    try:
-        return cmd_sweep(args)
-    except (SpecError, SweepError) as exc:
-        raise UsageError(str(exc)) from None
+    from planner.sweep import cmd_sweep
+    return cmd_sweep(args)
 
 
 def _cmd_reproduce(args) -> int:
     from planner.reproduce import cmd_reproduce
-    from planner.sweep import SpecError, SweepError
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers must be at least 1")
-    try:
-        return cmd_reproduce(args)
-    except (SpecError, SweepError) as exc:
-        raise UsageError(str(exc)) from None
+    return cmd_reproduce(args)
 
 
 def default_fly_policy(model: Model) -> str:
