@@ -20,7 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 import twin.vehicle as vehicle_module
-from twin.kinematics import PointMass
+import twin.vehicle.mission as vehicle_mission
 from twin.vehicle import (
     CMAC_ORIGIN,
     MODE_NUMBERS,
@@ -31,6 +31,7 @@ from twin.vehicle import (
     VehicleError,
     run_vehicle,
 )
+from twin.vehicle.kinematics import PointMass
 
 GUIDED, AUTO, LOITER, STABILIZE = (MODE_NUMBERS[n] for n in ("GUIDED", "AUTO", "LOITER", "STABILIZE"))
 GLOBAL = mavlink.MAV_FRAME_GLOBAL
@@ -153,8 +154,19 @@ class Ground:
 
     def reposition(self, target: tuple[int, int], alt_m: float, flags: int = 0) -> int:
         self.mav.command_int_send(
-            1, AUTOPILOT, RELATIVE_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
-            -1, flags, 0, math.nan, target[0], target[1], alt_m,
+            1,
+            AUTOPILOT,
+            RELATIVE_INT,
+            mavlink.MAV_CMD_DO_REPOSITION,
+            0,
+            0,
+            -1,
+            flags,
+            0,
+            math.nan,
+            target[0],
+            target[1],
+            alt_m,
         )
         return self.expect("COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_DO_REPOSITION).result
 
@@ -184,9 +196,21 @@ class Ground:
     def send_item(self, item: MissionItem, *, as_float: bool = False) -> None:
         if as_float:
             self.mav.mission_item_send(
-                1, AUTOPILOT, item.seq, item.frame, item.command, item.current,
-                item.autocontinue, item.param1, item.param2, item.param3, item.param4,
-                item.x * 1e-7, item.y * 1e-7, item.z, item.mission_type,
+                1,
+                AUTOPILOT,
+                item.seq,
+                item.frame,
+                item.command,
+                item.current,
+                item.autocontinue,
+                item.param1,
+                item.param2,
+                item.param3,
+                item.param4,
+                item.x * 1e-7,
+                item.y * 1e-7,
+                item.z,
+                item.mission_type,
             )
         else:
             self.mav.mission_item_int_send(1, AUTOPILOT, *item)
@@ -198,10 +222,23 @@ class Ground:
         for seq in range(count):
             self.mav.mission_request_int_send(1, AUTOPILOT, seq, MISSION)
             m = self.expect("MISSION_ITEM_INT", lambda m, seq=seq: m.seq == seq)
-            items.append(MissionItem(
-                m.seq, m.frame, m.command, m.current, m.autocontinue,
-                m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z, m.mission_type,
-            ))
+            items.append(
+                MissionItem(
+                    m.seq,
+                    m.frame,
+                    m.command,
+                    m.current,
+                    m.autocontinue,
+                    m.param1,
+                    m.param2,
+                    m.param3,
+                    m.param4,
+                    m.x,
+                    m.y,
+                    m.z,
+                    m.mission_type,
+                )
+            )
         self.mav.mission_ack_send(1, AUTOPILOT, mavlink.MAV_MISSION_ACCEPTED)
         return items
 
@@ -290,8 +327,10 @@ def test_heartbeat_shows_armed_and_active_after_arming_in_guided(ground):
     heartbeat = ground.expect("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     assert heartbeat.custom_mode == GUIDED
     assert heartbeat.base_mode == (
-        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-        | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     )
     assert heartbeat.system_status == mavlink.MAV_STATE_ACTIVE
 
@@ -392,8 +431,22 @@ def test_position_target_global_int_moves_the_vehicle_without_an_ack(ground, udp
     take_off(ground, udp_vehicle)
     target = lat_lon_e7(-30.0, 0.0)
     ground.mav.set_position_target_global_int_send(
-        0, 1, AUTOPILOT, RELATIVE_INT, 0x0DF8, target[0], target[1], 15.0,
-        0, 0, 0, 0, 0, 0, 0, 0,
+        0,
+        1,
+        AUTOPILOT,
+        RELATIVE_INT,
+        0x0DF8,
+        target[0],
+        target[1],
+        15.0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
     )
     at_rest = ground.expect(
         "GLOBAL_POSITION_INT", lambda m: (m.vx, m.vy, m.vz, m.relative_alt) == (0, 0, 0, 15000)
@@ -482,7 +535,7 @@ def test_unanswered_request_is_repeated_after_a_second(ground):
 
 
 def test_upload_without_progress_is_cancelled(ground, monkeypatch):
-    monkeypatch.setattr(vehicle_module, "MISSION_UPLOAD_TIMEOUT_S", 1.5)
+    monkeypatch.setattr(vehicle_mission, "MISSION_UPLOAD_TIMEOUT_S", 1.5)  # read where it is used
     ground.mav.mission_count_send(1, 1, 3, mavlink.MAV_MISSION_TYPE_MISSION)
     assert ground.expect("MISSION_ACK", timeout_s=5.0).type == mavlink.MAV_MISSION_OPERATION_CANCELLED
     assert "Mission upload timeout" in ground.texts()
@@ -550,7 +603,8 @@ def test_auto_mission_reaches_every_waypoint_in_order_and_schedules_at_them():
         currents = [m.seq for m in ground.seen if m.get_type() == "MISSION_CURRENT"]
         assert [seq for i, seq in enumerate(currents) if i == 0 or seq != currents[i - 1]] == [0, 1, 2, 4, 6]
         assert [t for t in ground.texts() if t.startswith("schedule")] == [
-            SCHEDULE_TEXT.format(node=2, slot=1), SCHEDULE_TEXT.format(node=1, slot=2)
+            SCHEDULE_TEXT.format(node=2, slot=1),
+            SCHEDULE_TEXT.format(node=1, slot=2),
         ]
         assert [(e.node, e.slot) for e in vehicle.schedule_events] == [(2, 1), (1, 2)]
         assert events == vehicle.schedule_events
@@ -679,8 +733,9 @@ def test_change_speed_command_sets_the_cruise_speed(ground, udp_vehicle):
 
 
 def test_armed_on_the_ground_disarms_after_the_delay():
-    with EmbeddedVehicle("udp:127.0.0.1:0", speedup=20.0, disarm_delay_s=2.0,
-                         disarm_min_wall_s=0.0) as vehicle:
+    with EmbeddedVehicle(
+        "udp:127.0.0.1:0", speedup=20.0, disarm_delay_s=2.0, disarm_min_wall_s=0.0
+    ) as vehicle:
         ground = Ground(vehicle.url)
         assert ground.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
         before_s = vehicle.snapshot().time_s
@@ -698,8 +753,9 @@ def test_armed_on_the_ground_disarms_after_the_delay():
 
 
 def test_auto_disarm_waits_at_least_the_wall_time_floor():
-    with EmbeddedVehicle("udp:127.0.0.1:0", speedup=100.0, disarm_delay_s=1.0,
-                         disarm_min_wall_s=1.0) as vehicle:
+    with EmbeddedVehicle(
+        "udp:127.0.0.1:0", speedup=100.0, disarm_delay_s=1.0, disarm_min_wall_s=1.0
+    ) as vehicle:
         ground = Ground(vehicle.url)
         assert ground.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
         assert ground.arm() == mavlink.MAV_RESULT_ACCEPTED

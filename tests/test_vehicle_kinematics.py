@@ -7,7 +7,14 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from twin.kinematics import ARRIVAL_TOLERANCE_M, Limits, PointMass, braking_speed_m_s, step, stopping_point
+from twin.vehicle.kinematics import (
+    ARRIVAL_TOLERANCE_M,
+    Limits,
+    PointMass,
+    braking_speed_m_s,
+    step,
+    stopping_point,
+)
 
 DT_S = 0.02
 LIMITS = Limits()

@@ -7,8 +7,8 @@ import socket
 import time
 
 import pytest
-
 from test_vehicle import GUIDED, Ground, lat_lon_e7, survey_mission
+
 from twin.vehicle import EmbeddedVehicle, MissionItem
 
 mavsdk = pytest.importorskip("mavsdk")
@@ -62,8 +62,19 @@ def position_e7(telemetry) -> tuple[int, int] | None:
 
 def as_tuple(item) -> MissionItem:
     return MissionItem(
-        item.seq, item.frame, item.command, item.current, item.autocontinue,
-        item.param1, item.param2, item.param3, item.param4, item.x, item.y, item.z, item.mission_type,
+        item.seq,
+        item.frame,
+        item.command,
+        item.current,
+        item.autocontinue,
+        item.param1,
+        item.param2,
+        item.param3,
+        item.param4,
+        item.x,
+        item.y,
+        item.z,
+        item.mission_type,
     )
 
 
