@@ -67,10 +67,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import planner.train  # noqa: E402
+import planner.learning.train  # noqa: E402
 import twin  # noqa: E402  registers twin/AoI-v0
-from planner.presets import preset_config  # noqa: E402
-from planner.train import best_known_bound, same_g, train  # noqa: E402
+from planner.learning.presets import preset_config  # noqa: E402
+from planner.learning.train import best_known_bound, same_g, train  # noqa: E402
 from twin.env import observation_space  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import PRESETS, ScenarioError, load_scenario  # noqa: E402
@@ -114,10 +114,10 @@ def make_env(name: str, normalize: bool, cost_unit: float):
     if normalize:
         model = env.unwrapped.model
         high = np.maximum(observation_space(model).high, 1.0)
-        space = gymnasium.spaces.Box(observation_space(model).low / high, np.ones_like(high),
-                                     dtype=np.float32)
-        env = gymnasium.wrappers.TransformObservation(env, lambda o: (o / high).astype(np.float32),
-                                                      space)
+        space = gymnasium.spaces.Box(
+            observation_space(model).low / high, np.ones_like(high), dtype=np.float32
+        )
+        env = gymnasium.wrappers.TransformObservation(env, lambda o: (o / high).astype(np.float32), space)
         env = gymnasium.wrappers.TransformReward(env, lambda r: r / cost_unit)
     return env
 
@@ -154,17 +154,21 @@ class Evaluations:
         self.final_g, self.best_g = sum_aoi, min(self.best_g, sum_aoi)
 
 
-def run_result(evaluations: Evaluations, total_s: float, env_steps: int,
-               gradient_steps: int) -> dict:
+def run_result(evaluations: Evaluations, total_s: float, env_steps: int, gradient_steps: int) -> dict:
     train_s = max(total_s - evaluations.eval_s, 1e-9)
-    return {"first_s": evaluations.first_s, "first_steps": evaluations.first_steps,
-            "final_g": evaluations.final_g, "best_g": evaluations.best_g, "train_s": train_s,
-            "eval_s": evaluations.eval_s, "env_sps": env_steps / train_s,
-            "grad_sps": gradient_steps / train_s}
+    return {
+        "first_s": evaluations.first_s,
+        "first_steps": evaluations.first_steps,
+        "final_g": evaluations.final_g,
+        "best_g": evaluations.best_g,
+        "train_s": train_s,
+        "eval_s": evaluations.eval_s,
+        "env_sps": env_steps / train_s,
+        "grad_sps": gradient_steps / train_s,
+    }
 
 
-def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int,
-            optimum: float) -> dict:
+def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int, optimum: float) -> dict:
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -178,16 +182,27 @@ def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int,
         n = ours.num_envs
         gradient_steps = max(1, n // ours.env_steps_per_gradient_step)
         env = DummyVecEnv([lambda: make_env(name, True, cost_unit) for _ in range(n)])
-        agent = DQN("MlpPolicy", env, seed=seed, policy_kwargs={"net_arch": list(ours.hidden_sizes)},
-                    learning_rate=ours.learning_rate, batch_size=ours.batch_size,
-                    buffer_size=ours.buffer_size, learning_starts=ours.learning_starts,
-                    gamma=ours.gamma, n_steps=ours.n_step, train_freq=1,
-                    gradient_steps=gradient_steps, target_update_interval=n,
-                    tau=1.0 - (1.0 - ours.target_tau) ** gradient_steps,
-                    exploration_initial_eps=ours.epsilon_start,
-                    exploration_final_eps=ours.epsilon_end,
-                    exploration_fraction=ours.exploration_fraction,
-                    max_grad_norm=ours.max_grad_norm or math.inf, device="cpu")
+        agent = DQN(
+            "MlpPolicy",
+            env,
+            seed=seed,
+            policy_kwargs={"net_arch": list(ours.hidden_sizes)},
+            learning_rate=ours.learning_rate,
+            batch_size=ours.batch_size,
+            buffer_size=ours.buffer_size,
+            learning_starts=ours.learning_starts,
+            gamma=ours.gamma,
+            n_steps=ours.n_step,
+            train_freq=1,
+            gradient_steps=gradient_steps,
+            target_update_interval=n,
+            tau=1.0 - (1.0 - ours.target_tau) ** gradient_steps,
+            exploration_initial_eps=ours.epsilon_start,
+            exploration_final_eps=ours.epsilon_end,
+            exploration_fraction=ours.exploration_fraction,
+            max_grad_norm=ours.max_grad_norm or math.inf,
+            device="cpu",
+        )
     else:
         agent = DQN("MlpPolicy", make_env(name, False, cost_unit), seed=seed, device="cpu")
     evaluations = Evaluations(optimum)
@@ -202,8 +217,7 @@ def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int,
                 self.next_eval += eval_interval
                 now = time.perf_counter()
                 sum_aoi = sb3_greedy_g(self.model, eval_env, model)
-                evaluations.record(sum_aoi, time.perf_counter() - now, self.num_timesteps,
-                                   now - self.started)
+                evaluations.record(sum_aoi, time.perf_counter() - now, self.num_timesteps, now - self.started)
             return True
 
     callback = Greedy()
@@ -211,10 +225,15 @@ def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int,
     agent.learn(total_timesteps=steps, callback=callback)
     now = time.perf_counter()
     # the final evaluation after the budget, as ours makes one at its last step
-    evaluations.record(sb3_greedy_g(agent, eval_env, model), time.perf_counter() - now,
-                       agent.num_timesteps, now - callback.started)
-    return run_result(evaluations, time.perf_counter() - callback.started, agent.num_timesteps,
-                      agent._n_updates)
+    evaluations.record(
+        sb3_greedy_g(agent, eval_env, model),
+        time.perf_counter() - now,
+        agent.num_timesteps,
+        now - callback.started,
+    )
+    return run_result(
+        evaluations, time.perf_counter() - callback.started, agent.num_timesteps, agent._n_updates
+    )
 
 
 @contextlib.contextmanager
@@ -239,12 +258,15 @@ def timed_greedy_episodes():
 def run_ours(name: str, steps: int, seed: int, eval_interval: int, optimum: float) -> dict:
     scenario = load_scenario(name)
     # no checkpoint inside the budget (SB3 writes none); the one after it is not timed
-    config = replace(preset_config("default", scenario), total_steps=steps,
-                     eval_interval=eval_interval, stop_at_optimum=False,
-                     checkpoint_interval=steps + 1)
+    config = replace(
+        preset_config("default", scenario),
+        total_steps=steps,
+        eval_interval=eval_interval,
+        stop_at_optimum=False,
+        checkpoint_interval=steps + 1,
+    )
     with tempfile.TemporaryDirectory() as out, timed_greedy_episodes() as calls:
-        result = train(scenario, seed=seed, out_dir=out, progress=False, config=config,
-                       bound=(optimum, True))
+        result = train(scenario, seed=seed, out_dir=out, progress=False, config=config, bound=(optimum, True))
         with open(Path(out) / "metrics.csv", newline="") as metrics:
             rows = list(csv.DictReader(metrics))
     evaluations = Evaluations(optimum)
@@ -263,10 +285,8 @@ def time_to_optimum(runs: list[dict]) -> tuple[float, float]:
 
     The bound counts an unreached seed as its whole training time, which it would have exceeded.
     """
-    median = statistics.median(r["first_s"] if r["first_s"] is not None else math.inf
-                               for r in runs)
-    bound = statistics.median(r["first_s"] if r["first_s"] is not None else r["train_s"]
-                              for r in runs)
+    median = statistics.median(r["first_s"] if r["first_s"] is not None else math.inf for r in runs)
+    bound = statistics.median(r["first_s"] if r["first_s"] is not None else r["train_s"] for r in runs)
     return median, bound
 
 
@@ -278,22 +298,29 @@ def median_text(runs: list[dict], steps: int) -> str:
 def seed_lines(learner: str, runs: list[dict], steps: int) -> list[str]:
     lines = []
     for seed, r in enumerate(runs):
-        first = (f"{r['first_s']:.1f} s at {r['first_steps']} steps" if r["first_s"] is not None
-                 else not_reached(steps, r["train_s"]))
-        lines.append(f"    {learner:<12} seed {seed}  to optimum {first:<38} "
-                     f"final G {r['final_g']:<7g} best G {r['best_g']:<7g} "
-                     f"train {r['train_s']:6.1f} s  eval {r['eval_s']:5.1f} s"
-                     f"  {r['env_sps']:7,.0f} env steps/s  {r['grad_sps']:6,.0f} gradient steps/s")
+        first = (
+            f"{r['first_s']:.1f} s at {r['first_steps']} steps"
+            if r["first_s"] is not None
+            else not_reached(steps, r["train_s"])
+        )
+        lines.append(
+            f"    {learner:<12} seed {seed}  to optimum {first:<38} "
+            f"final G {r['final_g']:<7g} best G {r['best_g']:<7g} "
+            f"train {r['train_s']:6.1f} s  eval {r['eval_s']:5.1f} s"
+            f"  {r['env_sps']:7,.0f} env steps/s  {r['grad_sps']:6,.0f} gradient steps/s"
+        )
     return lines
 
 
 def summary(learner: str, runs: list[dict], steps: int) -> str:
     reached = sum(r["first_s"] is not None for r in runs)
     finals = [r["final_g"] for r in runs]
-    return (f"  {learner:<12} to optimum (median) {median_text(runs, steps)}, reached "
-            f"{reached}/{len(runs)} seeds; final G median {statistics.median(finals):g}, worst "
-            f"{max(finals):g}; median {statistics.median(r['env_sps'] for r in runs):,.0f} env "
-            f"steps/s, {statistics.median(r['grad_sps'] for r in runs):,.0f} gradient steps/s")
+    return (
+        f"  {learner:<12} to optimum (median) {median_text(runs, steps)}, reached "
+        f"{reached}/{len(runs)} seeds; final G median {statistics.median(finals):g}, worst "
+        f"{max(finals):g}; median {statistics.median(r['env_sps'] for r in runs):,.0f} env "
+        f"steps/s, {statistics.median(r['grad_sps'] for r in runs):,.0f} gradient steps/s"
+    )
 
 
 def comparison(results: dict[str, list[dict]]) -> list[str]:
@@ -314,17 +341,22 @@ def comparison(results: dict[str, list[dict]]) -> list[str]:
         else:
             speed = f"ours > {bound / ours_median:.1f}x sooner at the optimum (medians)"
         finals = [r["final_g"] for r in runs]
-        lines.append(f"  ours vs {learner}: {speed}; final G: ours worst {ours_worst:g}, "
-                     f"{learner} best {min(finals):g}, median {statistics.median(finals):g}")
+        lines.append(
+            f"  ours vs {learner}: {speed}; final G: ours worst {ours_worst:g}, "
+            f"{learner} best {min(finals):g}, median {statistics.median(finals):g}"
+        )
     return lines
 
 
 def versus_baselines(names: list[str], seeds: int, budgets: dict[str, int]) -> None:
     """Our DQN's G against the distance-based and random-walk policies and the best known bound."""
-    from planner.baselines import make_policy
-    from planner.evaluate import evaluate
-    print(f"{'scenario':<16} {'bound':>9} {'distance':>9} {'random':>9} {'dqn':>9}  "
-          f"{'vs distance':>11} {'vs random':>9} {'gap to bound':>12}  steps, seconds")
+    from planner.policies.baselines import make_policy
+    from planner.policies.evaluate import evaluate
+
+    print(
+        f"{'scenario':<16} {'bound':>9} {'distance':>9} {'random':>9} {'dqn':>9}  "
+        f"{'vs distance':>11} {'vs random':>9} {'gap to bound':>12}  steps, seconds"
+    )
     for name in names:
         scenario = load_scenario(name)
         model = Model(scenario)
@@ -336,39 +368,51 @@ def versus_baselines(names: list[str], seeds: int, budgets: dict[str, int]) -> N
             if name in budgets:
                 config = replace(config, total_steps=budgets[name])
             with tempfile.TemporaryDirectory() as out:
-                result = train(scenario, seed=seed, out_dir=out, progress=False, config=config,
-                               bound=(bound, optimal))
+                result = train(
+                    scenario, seed=seed, out_dir=out, progress=False, config=config, bound=(bound, optimal)
+                )
             g = result.sum_aoi
-            print(f"{name:<16} {bound:>9.2f}{'*' if optimal else ' '}{distance:>9.2f} "
-                  f"{random_walk:>9.2f} {g:>9.2f}  {100 * (1 - g / distance):>10.1f}% "
-                  f"{100 * (1 - g / random_walk):>8.1f}% {100 * (g / bound - 1):>11.1f}%  "
-                  f"{result.env_steps}, {result.train_seconds:.0f} s (seed {seed})", flush=True)
+            print(
+                f"{name:<16} {bound:>9.2f}{'*' if optimal else ' '}{distance:>9.2f} "
+                f"{random_walk:>9.2f} {g:>9.2f}  {100 * (1 - g / distance):>10.1f}% "
+                f"{100 * (1 - g / random_walk):>8.1f}% {100 * (g / bound - 1):>11.1f}%  "
+                f"{result.env_steps}, {result.train_seconds:.0f} s (seed {seed})",
+                flush=True,
+            )
     print("* proved optimal; otherwise the beam search's G. 'vs': how far below the baseline.")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--mode", choices=["sb3", "baselines"], default="sb3")
-    parser.add_argument("--scenarios", default=None,
-                        help="comma-separated (default: paper-1-y5,paper-2 for sb3, the paper's "
-                             "scenarios 3, 4 and 5 for baselines)")
+    parser.add_argument(
+        "--scenarios",
+        default=None,
+        help="comma-separated (default: paper-1-y5,paper-2 for sb3, the paper's "
+        "scenarios 3, 4 and 5 for baselines)",
+    )
     parser.add_argument("--seeds", type=int, default=None, help="default: 5 for sb3, 1 for baselines")
-    parser.add_argument("--steps", default=None,
-                        help="per-scenario step budget, NAME=N,... (sb3 default: "
-                             + ",".join(f"{k}={v}" for k, v in DEFAULT_STEPS.items())
-                             + ", others 200000; baselines default: the preset's)")
+    parser.add_argument(
+        "--steps",
+        default=None,
+        help="per-scenario step budget, NAME=N,... (sb3 default: "
+        + ",".join(f"{k}={v}" for k, v in DEFAULT_STEPS.items())
+        + ", others 200000; baselines default: the preset's)",
+    )
     parser.add_argument("--eval-interval", type=int, default=2_000, metavar="STEPS")
     parser.add_argument("--learners", default=",".join(LEARNERS))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # as our preset: small networks run fastest on one thread
     try:
-        budgets = {k: int(v) for k, v in (item.split("=") for item in (args.steps or "").split(",")
-                                          if item)}
+        budgets = {k: int(v) for k, v in (item.split("=") for item in (args.steps or "").split(",") if item)}
     except ValueError:
         parser.error(f"--steps {args.steps!r}: expected NAME=N,... with integer N")
     if args.mode == "baselines":
-        names = (args.scenarios.split(",") if args.scenarios else
-                 [n for n in PRESETS if n.startswith(("paper-3-", "paper-4-", "paper-5-"))])
+        names = (
+            args.scenarios.split(",")
+            if args.scenarios
+            else [n for n in PRESETS if n.startswith(("paper-3-", "paper-4-", "paper-5-"))]
+        )
         versus_baselines(names, args.seeds or 1, budgets)
         return 0
     budgets = {**DEFAULT_STEPS, **budgets}
@@ -388,14 +432,19 @@ def main(argv: list[str] | None = None) -> int:
             import stable_baselines3  # noqa: F401
         except ImportError:
             parser.error("the SB3 learners need the bench extra: pip install stable-baselines3")
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); {args.seeds} seeds; "
-          f"greedy G every {args.eval_interval} env steps; times are training wall seconds, "
-          "greedy evaluations excluded for every learner")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); {args.seeds} seeds; "
+        f"greedy G every {args.eval_interval} env steps; times are training wall seconds, "
+        "greedy evaluations excluded for every learner"
+    )
     for name in args.scenarios.split(","):
         optimum, optimal = best_known_bound(Model(load_scenario(name)))
         steps = budgets.get(name, 200_000)
-        print(f"\n{name}: optimum G = {optimum:g}{'' if optimal else ' (beam, not proved)'}; "
-              f"budget {steps} env steps", flush=True)
+        print(
+            f"\n{name}: optimum G = {optimum:g}{'' if optimal else ' (beam, not proved)'}; "
+            f"budget {steps} env steps",
+            flush=True,
+        )
         results: dict[str, list[dict]] = {}
         for learner in learners:
             runs = results[learner] = []
@@ -405,8 +454,12 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     runs.append(run_sb3(name, learner, steps, seed, args.eval_interval, optimum))
             print("\n".join(seed_lines(learner, runs, steps)), flush=True)
-        print("\n".join([summary(learner, runs, steps) for learner, runs in results.items()]
-                        + comparison(results)), flush=True)
+        print(
+            "\n".join(
+                [summary(learner, runs, steps) for learner, runs in results.items()] + comparison(results)
+            ),
+            flush=True,
+        )
     return 0
 
 

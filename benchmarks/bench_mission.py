@@ -47,9 +47,20 @@ def free_udp_port() -> int:
 
 def as_record(item) -> MissionItem:
     """A MAVSDK mission_raw_server item as a MissionItem."""
-    return MissionItem(seq=item.seq, frame=item.frame, command=item.command, current=item.current,
-                       autocontinue=item.autocontinue, param1=item.param1, param2=item.param2,
-                       param3=item.param3, param4=item.param4, x=item.x, y=item.y, z=item.z)
+    return MissionItem(
+        seq=item.seq,
+        frame=item.frame,
+        command=item.command,
+        current=item.current,
+        autocontinue=item.autocontinue,
+        param1=item.param1,
+        param2=item.param2,
+        param3=item.param3,
+        param4=item.param4,
+        x=item.x,
+        y=item.y,
+        z=item.z,
+    )
 
 
 def trial(items: list[MissionItem], loss: float, seed: int) -> dict[str, tuple[float | None, str]]:
@@ -76,8 +87,9 @@ def trial(items: list[MissionItem], loss: float, seed: int) -> dict[str, tuple[f
         if loss > 0:
             relay = LossyRelay(port, loss=loss, seed=seed)
             target_port = relay.port
-        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{target_port}", source_system=255,
-                                          source_component=190)
+        conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{target_port}", source_system=255, source_component=190
+        )
         start_s = time.perf_counter()
         try:
             upload_mission(conn, items, *VEHICLE)
@@ -109,8 +121,12 @@ def trial(items: list[MissionItem], loss: float, seed: int) -> dict[str, tuple[f
 def report(label: str, outcomes: list[tuple[float | None, str]]) -> None:
     times_s = [t for t, _ in outcomes if t is not None]
     failures = [why for t, why in outcomes if t is None]
-    figures = (f"median {statistics.median(times_s) * 1000:9.1f} ms, min {min(times_s) * 1000:9.1f} ms, "
-               f"max {max(times_s) * 1000:9.1f} ms, " if times_s else "")
+    figures = (
+        f"median {statistics.median(times_s) * 1000:9.1f} ms, min {min(times_s) * 1000:9.1f} ms, "
+        f"max {max(times_s) * 1000:9.1f} ms, "
+        if times_s
+        else ""
+    )
     print(f"{label:>32}: {figures}{len(failures)} of {len(outcomes)} failed")
     for why in sorted(set(failures)):
         print(f"{'':>34}failure: {why}")

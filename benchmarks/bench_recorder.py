@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from planner.recorder import Recorder
+from planner.recording.recorder import Recorder
 from twin.model import Model
 from twin.scenario import load_scenario
 
@@ -28,9 +28,15 @@ def episode(model: Model, seed: int, recorder: Recorder | None) -> float:
         nxt, cost = model.step(state, action)
         sum_aoi += cost
         if recorder is not None:
-            recorder.log_slot(state, action, cost, sum_aoi, mission_time_s=20.0 * state.slot,
-                              vehicle_enu_m=(100.0 * state.cell[0], 100.0 * state.cell[1], 100.0),
-                              vehicle_battery_pct=100.0 - state.slot / 2)
+            recorder.log_slot(
+                state,
+                action,
+                cost,
+                sum_aoi,
+                mission_time_s=20.0 * state.slot,
+                vehicle_enu_m=(100.0 * state.cell[0], 100.0 * state.cell[1], 100.0),
+                vehicle_battery_pct=100.0 - state.slot / 2,
+            )
         state = nxt
     if recorder is not None:
         recorder.log_final(state, sum_aoi)
@@ -55,13 +61,15 @@ def main(argv: list[str] | None = None) -> None:
             timings["recorded"].append((time.perf_counter() - wall, time.process_time() - cpu))
         size = path.stat().st_size
     (plain_wall, plain_cpu), (rec_wall, rec_cpu) = (
-        [statistics.median(t[i] for t in timings[key]) for i in (0, 1)]
-        for key in ("plain", "recorded"))
+        [statistics.median(t[i] for t in timings[key]) for i in (0, 1)] for key in ("plain", "recorded")
+    )
     print(f"paper-4-tau100, {model.tau} slots, {args.repeats} episodes each, medians (wall / CPU)")
     print(f"  twin only:          {plain_wall * 1e3:8.2f} ms / {plain_cpu * 1e3:8.2f} ms")
     print(f"  twin + .rrd file:   {rec_wall * 1e3:8.2f} ms / {rec_cpu * 1e3:8.2f} ms")
-    print(f"  recording per slot: {(rec_wall - plain_wall) / model.tau * 1e6:8.1f} us / "
-          f"{(rec_cpu - plain_cpu) / model.tau * 1e6:8.1f} us")
+    print(
+        f"  recording per slot: {(rec_wall - plain_wall) / model.tau * 1e6:8.1f} us / "
+        f"{(rec_cpu - plain_cpu) / model.tau * 1e6:8.1f} us"
+    )
     print(f"  file size:          {size / 1024:8.1f} KiB")
 
 

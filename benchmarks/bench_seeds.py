@@ -25,31 +25,41 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.presets import TRAINING_PRESETS  # noqa: E402
-from planner.train import best_known_bound, same_g, train  # noqa: E402
+from planner.learning.presets import TRAINING_PRESETS  # noqa: E402
+from planner.learning.train import best_known_bound, same_g, train  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import ScenarioError, load_scenario  # noqa: E402
 
-DEFAULT_SCENARIOS = ("paper-1-y5", "paper-1-y6", "paper-1-y7", "paper-1-y8", "paper-1-y9",
-                     "paper-1-y10", "paper-2")
+DEFAULT_SCENARIOS = (
+    "paper-1-y5",
+    "paper-1-y6",
+    "paper-1-y7",
+    "paper-1-y8",
+    "paper-1-y9",
+    "paper-1-y10",
+    "paper-2",
+)
 REQUIRED_FRACTION = 0.8  # the issue's bar: 4 of 5 seeds at gap 0
 
 
 def train_seed(name: str, preset: str, seed: int, optimum: float, out: Path) -> dict:
     """One run to the optimum (or the preset's budget): its G, and seconds and steps to gap 0."""
-    result = train(name, preset=preset, seed=seed, out_dir=out, progress=False,
-                   bound=(optimum, True))
+    result = train(name, preset=preset, seed=seed, out_dir=out, progress=False, bound=(optimum, True))
     reached = result.seconds_to_bound is not None
-    return {"sum_aoi": result.sum_aoi, "reached": reached,
-            "seconds": result.seconds_to_bound if reached else result.train_seconds,
-            "env_steps": result.env_steps}
+    return {
+        "sum_aoi": result.sum_aoi,
+        "reached": reached,
+        "seconds": result.seconds_to_bound if reached else result.train_seconds,
+        "env_steps": result.env_steps,
+    }
 
 
 def median_max(values: list[float], reached: list[bool], digits: int) -> str:
-    """"median / max", an unreached seed as +inf: then "> X", X its whole run (a lower bound)."""
+    """ "median / max", an unreached seed as +inf: then "> X", X its whole run (a lower bound)."""
     median = statistics.median(v if r else math.inf for v, r in zip(values, reached))
-    median_text = (f"{median:.{digits}f}" if math.isfinite(median)
-                   else f"> {statistics.median(values):.{digits}f}")
+    median_text = (
+        f"{median:.{digits}f}" if math.isfinite(median) else f"> {statistics.median(values):.{digits}f}"
+    )
     max_text = f"{max(values):.{digits}f}" if all(reached) else f"> {max(values):.{digits}f}"
     return f"{median_text} / {max_text}"
 
@@ -57,10 +67,14 @@ def median_max(values: list[float], reached: list[bool], digits: int) -> str:
 def certify(names: list[str], preset: str, seeds: int, out_root: Path | None) -> bool:
     """Train every seed on every scenario, print the table; True if every scenario passes."""
     required = math.ceil(REQUIRED_FRACTION * seeds)
-    print(f"preset {preset}, seeds 0..{seeds - 1}, bar: {required}/{seeds} seeds at gap 0; "
-          f"torch {torch.__version__}\n")
-    print("| scenario | exact optimum | G per seed | seeds at gap 0 | s to optimum (median / max) "
-          "| env steps to optimum (median / max) |")
+    print(
+        f"preset {preset}, seeds 0..{seeds - 1}, bar: {required}/{seeds} seeds at gap 0; "
+        f"torch {torch.__version__}\n"
+    )
+    print(
+        "| scenario | exact optimum | G per seed | seeds at gap 0 | s to optimum (median / max) "
+        "| env steps to optimum (median / max) |"
+    )
     print("|---|---|---|---|---|---|")
     passed = True
     for name in names:
@@ -75,17 +89,19 @@ def certify(names: list[str], preset: str, seeds: int, out_root: Path | None) ->
                 with tempfile.TemporaryDirectory() as out:
                     runs.append(train_seed(name, preset, seed, optimum, Path(out)))
             else:
-                runs.append(train_seed(name, preset, seed, optimum,
-                                       out_root / f"{name}__{preset}__{seed}"))
+                runs.append(train_seed(name, preset, seed, optimum, out_root / f"{name}__{preset}__{seed}"))
         at_gap_0 = sum(same_g(r["sum_aoi"], optimum) for r in runs)
         passed &= at_gap_0 >= required
         reached = [r["reached"] for r in runs]
         seconds = median_max([r["seconds"] for r in runs], reached, 1)
         steps = median_max([r["env_steps"] for r in runs], reached, 0)
         g_per_seed = " ".join(f"{r['sum_aoi']:g}" for r in runs)
-        print(f"| {name} | {optimum:g} | {g_per_seed} "
-              f"| {at_gap_0}/{seeds}{'' if at_gap_0 >= required else ' FAIL'} | {seconds} "
-              f"| {steps} |", flush=True)
+        print(
+            f"| {name} | {optimum:g} | {g_per_seed} "
+            f"| {at_gap_0}/{seeds}{'' if at_gap_0 >= required else ' FAIL'} | {seconds} "
+            f"| {steps} |",
+            flush=True,
+        )
     return passed
 
 
@@ -94,9 +110,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS), help="comma-separated")
     parser.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default 5)")
     parser.add_argument("--preset", default="default", choices=sorted(TRAINING_PRESETS))
-    parser.add_argument("--out", type=Path, default=None,
-                        help="keep each run's folder (metrics.csv, dqn.pt) under DIR "
-                             "(default: a temporary folder)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="keep each run's folder (metrics.csv, dqn.pt) under DIR (default: a temporary folder)",
+    )
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be at least 1")

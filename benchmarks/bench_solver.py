@@ -19,9 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.baselines import DistancePolicy, RandomWalkPolicy  # noqa: E402
-from planner.policies import run_episode  # noqa: E402
-from planner.solver import DEFAULT_BEAM_WIDTH, SolverTimeout, solve_beam, solve_exact  # noqa: E402
+from planner.policies.base import run_episode  # noqa: E402
+from planner.policies.baselines import DistancePolicy, RandomWalkPolicy  # noqa: E402
+from planner.search.solver import DEFAULT_BEAM_WIDTH, SolverTimeout, solve_beam, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import PRESETS  # noqa: E402
 
@@ -32,8 +32,9 @@ def names(prefix: str) -> list[str]:
 
 def baselines(model: Model, episodes: int) -> str:
     distance_g, _ = run_episode(model, DistancePolicy())
-    random_g = statistics.fmean(run_episode(model, RandomWalkPolicy(), seed=seed)[0]
-                                for seed in range(episodes))
+    random_g = statistics.fmean(
+        run_episode(model, RandomWalkPolicy(), seed=seed)[0] for seed in range(episodes)
+    )
     return f"distance G = {distance_g:8.2f}   random G = {random_g:8.2f} (mean of {episodes})"
 
 
@@ -45,26 +46,36 @@ def exact_line(name: str, time_limit_s: float) -> tuple[str, bool]:
         solution = solve_exact(model, time_limit_s=time_limit_s)
     except SolverTimeout as exc:
         return f"{name:<16} exact: timeout after {time.perf_counter() - started:6.1f} s ({exc})", False
-    return (f"{name:<16} exact: G = {solution.sum_aoi:8.2f}  solved in {solution.seconds:7.3f} s "
-            f"({solution.states_expanded:,} states expanded)"), True
+    return (
+        f"{name:<16} exact: G = {solution.sum_aoi:8.2f}  solved in {solution.seconds:7.3f} s "
+        f"({solution.states_expanded:,} states expanded)"
+    ), True
 
 
 def beam_line(name: str, width: int, episodes: int) -> str:
     model = Model(PRESETS[name])
     solution = solve_beam(model, width=width)
     proved = " (optimal)" if solution.optimal else ""
-    return (f"{name:<16} beam:  G = {solution.sum_aoi:8.2f}  in {solution.seconds:6.2f} s{proved}   "
-            f"{baselines(model, episodes)}")
+    return (
+        f"{name:<16} beam:  G = {solution.sum_aoi:8.2f}  in {solution.seconds:6.2f} s{proved}   "
+        f"{baselines(model, episodes)}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--time-limit", type=float, default=60.0,
-                        help="seconds allowed to each exact search (default 60)")
-    parser.add_argument("--width", type=int, default=DEFAULT_BEAM_WIDTH,
-                        help=f"beam width (default {DEFAULT_BEAM_WIDTH})")
-    parser.add_argument("--episodes", type=int, default=1000,
-                        help="random-walk episodes per instance (default 1000, as the paper)")
+    parser.add_argument(
+        "--time-limit", type=float, default=60.0, help="seconds allowed to each exact search (default 60)"
+    )
+    parser.add_argument(
+        "--width", type=int, default=DEFAULT_BEAM_WIDTH, help=f"beam width (default {DEFAULT_BEAM_WIDTH})"
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=1000,
+        help="random-walk episodes per instance (default 1000, as the paper)",
+    )
     args = parser.parse_args(argv)
 
     print(f"-- exact optimum, {args.time_limit:g} s limit each")

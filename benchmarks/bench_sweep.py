@@ -33,13 +33,19 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from planner.sweep import expand_trials, read_bounds, read_results, run_sweep, spec_from_dict
+from planner.experiments.sweep import expand_trials, read_bounds, read_results, run_sweep, spec_from_dict
 
 
 def sweep_spec(steps_per_slot: int, seeds: int, episodes: int) -> dict:
-    return {"name": "scenario-4", "scenarios": ["paper-4-*"], "seeds": seeds,
-            "policies": ["dqn", "distance", "random"], "episodes": {"random": episodes},
-            "bound": "auto", "train": {"preset": "default", "steps_per_slot": steps_per_slot}}
+    return {
+        "name": "scenario-4",
+        "scenarios": ["paper-4-*"],
+        "seeds": seeds,
+        "policies": ["dqn", "distance", "random"],
+        "episodes": {"random": episodes},
+        "bound": "auto",
+        "train": {"preset": "default", "steps_per_slot": steps_per_slot},
+    }
 
 
 def breakdown(out: Path, workers: int, began: float, ended: float) -> dict[str, float]:
@@ -48,8 +54,12 @@ def breakdown(out: Path, workers: int, began: float, ended: float) -> dict[str, 
     jobs = trials + bounds
     train_s = sum(t["train_seconds"] or 0.0 for t in trials)
     eval_s = sum(t["eval_seconds"] for t in trials)
-    parts = {"bound": sum(b["seconds"] for b in bounds), "train": train_s, "eval": eval_s,
-             "trial setup": sum(t["seconds"] for t in trials) - train_s - eval_s}
+    parts = {
+        "bound": sum(b["seconds"] for b in bounds),
+        "train": train_s,
+        "eval": eval_s,
+        "trial setup": sum(t["seconds"] for t in trials) - train_s - eval_s,
+    }
     windows = defaultdict(list)
     for job in jobs:
         windows[job["worker_pid"]].append((job["started"], job["finished"]))
@@ -64,8 +74,10 @@ def breakdown(out: Path, workers: int, began: float, ended: float) -> dict[str, 
 
 
 def per_trial(out: Path) -> dict:
-    return {r["key"]: (r["scenario"], r["seed"], r["sum_aoi"], r["env_steps"], r["bound"],
-                       r["bound_method"]) for r in read_results(out)}
+    return {
+        r["key"]: (r["scenario"], r["seed"], r["sum_aoi"], r["env_steps"], r["bound"], r["bound_method"])
+        for r in read_results(out)
+    }
 
 
 def print_differences(results: dict[int, dict], first: int) -> None:
@@ -74,9 +86,11 @@ def print_differences(results: dict[int, dict], first: int) -> None:
         for key, (scenario, seed, sum_aoi, steps, bound, method) in trials.items():
             _, _, sum_aoi_0, steps_0, bound_0, method_0 = results[first][key]
             if (sum_aoi, steps, bound) != (sum_aoi_0, steps_0, bound_0):
-                print(f"  {scenario} seed {seed}: {first} worker(s) G {sum_aoi_0}, {steps_0} "
-                      f"steps, bound {bound_0:.6g} ({method_0}); {workers} worker(s) G {sum_aoi}, "
-                      f"{steps} steps, bound {bound:.6g} ({method})")
+                print(
+                    f"  {scenario} seed {seed}: {first} worker(s) G {sum_aoi_0}, {steps_0} "
+                    f"steps, bound {bound_0:.6g} ({method_0}); {workers} worker(s) G {sum_aoi}, "
+                    f"{steps} steps, bound {bound:.6g} ({method})"
+                )
 
 
 def main() -> None:
@@ -88,10 +102,12 @@ def main() -> None:
     args = parser.parse_args()
     counts = [int(v) for v in args.workers.split(",")]
     spec = spec_from_dict(sweep_spec(args.steps_per_slot, args.seeds, args.episodes))
-    print(f"scenario-4 sweep: {len(spec.scenarios)} scenarios x {args.seeds} seeds = "
-          f"{len(expand_trials(spec))} trials, {args.steps_per_slot} steps per slot, "
-          f"{args.episodes} random walks; {os.cpu_count()} cores, load average "
-          f"{os.getloadavg()[0]:.2f} at the start (a shared machine: figures are noisy)")
+    print(
+        f"scenario-4 sweep: {len(spec.scenarios)} scenarios x {args.seeds} seeds = "
+        f"{len(expand_trials(spec))} trials, {args.steps_per_slot} steps per slot, "
+        f"{args.episodes} random walks; {os.cpu_count()} cores, load average "
+        f"{os.getloadavg()[0]:.2f} at the start (a shared machine: figures are noisy)"
+    )
     walls, parts, results = {}, {}, {}
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         for workers in counts:

@@ -9,8 +9,8 @@ thread; `mission.control.GroundLink` is one with a reader thread.
 from __future__ import annotations
 
 from collections.abc import Collection, Iterator
-from contextlib import contextmanager
-from typing import ContextManager, Protocol
+from contextlib import AbstractContextManager, contextmanager
+from typing import Protocol
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -32,7 +32,7 @@ class Channel(Protocol):
     def send(self, message: mavlink.MAVLink_message) -> None:
         """Send one message."""
 
-    def inbox(self, msg_types: Collection[str]) -> ContextManager[Inbox]:
+    def inbox(self, msg_types: Collection[str]) -> AbstractContextManager[Inbox]:
         """An inbox for the messages of `msg_types`, open for the `with` block."""
 
 

@@ -5,7 +5,7 @@ MAV_TYPE_GCS heartbeat at 1 Hz), waits for the vehicle's heartbeat, then keeps o
 that hands every message to the open inboxes and keeps the latest telemetry. It is a
 `mission.channel.Channel`, so the mission protocol runs over it too. Commands follow the command
 protocol: resent with `confirmation` counting up until COMMAND_ACK, a refusal raised with the
-vehicle's STATUSTEXT (ArduCopter conventions, MAVLINK.md).
+vehicle's STATUSTEXT (ArduCopter conventions, docs/mavlink.md).
 """
 
 from __future__ import annotations
@@ -39,10 +39,15 @@ HEARTBEAT_MAVLINK_VERSION = 3  # HEARTBEAT.mavlink_version; pymavlink names no c
 
 # Position only: ignore velocity, acceleration, yaw and yaw rate (0x0DF8).
 POSITION_ONLY_TYPE_MASK = (
-    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
 
 _REPOSITION_FALLBACK_RESULTS = (mavlink.MAV_RESULT_UNSUPPORTED, mavlink.MAV_RESULT_DENIED)
 
@@ -119,13 +124,18 @@ class _QueueInbox:
 
 def _battery(voltage_mv: int, remaining_pct: int) -> Battery:
     """A Battery from MAVLink's fields, where UINT16_MAX millivolts and -1 % mean unknown."""
-    return Battery(voltage_v=None if voltage_mv == _UINT16_UNKNOWN else voltage_mv / 1000.0,
-                   remaining_pct=None if remaining_pct < 0 else remaining_pct)
+    return Battery(
+        voltage_v=None if voltage_mv == _UINT16_UNKNOWN else voltage_mv / 1000.0,
+        remaining_pct=None if remaining_pct < 0 else remaining_pct,
+    )
 
 
 def _is_vehicle_heartbeat(message: mavlink.MAVLink_message) -> bool:
-    return (message.get_type() == "HEARTBEAT" and message.type != mavlink.MAV_TYPE_GCS
-            and message.autopilot != mavlink.MAV_AUTOPILOT_INVALID)
+    return (
+        message.get_type() == "HEARTBEAT"
+        and message.type != mavlink.MAV_TYPE_GCS
+        and message.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+    )
 
 
 def _open(url: str, source_system: int, source_component: int, deadline: float) -> mavutil.mavfile:
@@ -133,8 +143,9 @@ def _open(url: str, source_system: int, source_component: int, deadline: float) 
     while True:
         try:
             # retries=0: one TCP attempt per call, so this loop alone bounds the wait
-            return mavutil.mavlink_connection(url, source_system=source_system,
-                                              source_component=source_component, retries=0)
+            return mavutil.mavlink_connection(
+                url, source_system=source_system, source_component=source_component, retries=0
+            )
         except ConnectionRefusedError as error:
             if time.monotonic() >= deadline:
                 raise LinkError(f"cannot connect to {url}: {error.strerror}") from None
@@ -147,8 +158,14 @@ def _open(url: str, source_system: int, source_component: int, deadline: float) 
 class GroundLink:
     """A ground station's link to one vehicle: heartbeat, telemetry, inboxes, commands."""
 
-    def __init__(self, conn: mavutil.mavfile, url: str, *, command_timeout_s: float = COMMAND_TIMEOUT_S,
-                 command_retries: int = COMMAND_RETRIES):
+    def __init__(
+        self,
+        conn: mavutil.mavfile,
+        url: str,
+        *,
+        command_timeout_s: float = COMMAND_TIMEOUT_S,
+        command_retries: int = COMMAND_RETRIES,
+    ):
         """Start the heartbeat and reader threads on an open connection; the first vehicle heartbeat
         names the target. `connect` is the usual way in."""
         use_mavlink2(conn)
@@ -175,16 +192,23 @@ class GroundLink:
         self._reposition_by_target = False
         self._vehicle_found = threading.Event()
         self._reader = threading.Thread(target=self._read_loop, name=f"mavlink-reader {url}", daemon=True)
-        self._heartbeat = threading.Thread(target=self._heartbeat_loop, name=f"gcs-heartbeat {url}",
-                                           daemon=True)
+        self._heartbeat = threading.Thread(
+            target=self._heartbeat_loop, name=f"gcs-heartbeat {url}", daemon=True
+        )
         self._reader.start()
         self._heartbeat.start()
 
     @classmethod
-    def connect(cls, url: str, *, timeout_s: float = 5.0, source_system: int = 255,
-                source_component: int = mavlink.MAV_COMP_ID_MISSIONPLANNER,
-                command_timeout_s: float = COMMAND_TIMEOUT_S,
-                command_retries: int = COMMAND_RETRIES) -> GroundLink:
+    def connect(
+        cls,
+        url: str,
+        *,
+        timeout_s: float = 5.0,
+        source_system: int = 255,
+        source_component: int = mavlink.MAV_COMP_ID_MISSIONPLANNER,
+        command_timeout_s: float = COMMAND_TIMEOUT_S,
+        command_retries: int = COMMAND_RETRIES,
+    ) -> GroundLink:
         """Open `url` (pymavlink's tcp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT) and wait for
         the vehicle's heartbeat; LinkError when none comes within `timeout_s`."""
         deadline = time.monotonic() + timeout_s
@@ -228,9 +252,12 @@ class GroundLink:
             with self._state_lock:
                 self._inboxes.remove(box)
 
-    def wait_for(self, msg_types: Collection[str],
-                 predicate: Callable[[mavlink.MAVLink_message], bool] | None = None,
-                 timeout_s: float = 1.0) -> mavlink.MAVLink_message | None:
+    def wait_for(
+        self,
+        msg_types: Collection[str],
+        predicate: Callable[[mavlink.MAVLink_message], bool] | None = None,
+        timeout_s: float = 1.0,
+    ) -> mavlink.MAVLink_message | None:
         """The first message of `msg_types` arriving from now on that satisfies `predicate`, or None
         after `timeout_s`. For a reply to something you send, open an `inbox` before sending."""
         deadline = time.monotonic() + timeout_s
@@ -244,13 +271,25 @@ class GroundLink:
     def telemetry(self) -> Telemetry:
         """A snapshot of the latest telemetry."""
         with self._state_lock:
-            return Telemetry(position=self._position, mode=self._mode, armed=self._armed,
-                             battery=self._battery, mission_current=self._mission_current,
-                             reached=tuple(self._reached), statustext=tuple(self._statustext))
+            return Telemetry(
+                position=self._position,
+                mode=self._mode,
+                armed=self._armed,
+                battery=self._battery,
+                mission_current=self._mission_current,
+                reached=tuple(self._reached),
+                statustext=tuple(self._statustext),
+            )
 
     def _heartbeat_loop(self) -> None:
-        beat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                 mavlink.MAV_STATE_ACTIVE, HEARTBEAT_MAVLINK_VERSION)
+        beat = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+            HEARTBEAT_MAVLINK_VERSION,
+        )
         while not self._stop.is_set():
             try:
                 self.send(beat)
@@ -277,8 +316,10 @@ class GroundLink:
                 box.queue.put(message)
 
     def _from_vehicle(self, message: mavlink.MAVLink_message) -> bool:
-        return (message.get_srcSystem() == self.target_system
-                and message.get_srcComponent() == self.target_component)
+        return (
+            message.get_srcSystem() == self.target_system
+            and message.get_srcComponent() == self.target_component
+        )
 
     def _update_telemetry(self, message: mavlink.MAVLink_message) -> None:
         if not self._from_vehicle(message):
@@ -290,9 +331,13 @@ class GroundLink:
                 self._armed = bool(message.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif kind == "GLOBAL_POSITION_INT":
                 heading = None if message.hdg == _UINT16_UNKNOWN else message.hdg / 100.0
-                self._position = Position(lat_deg=from_e7(message.lat), lon_deg=from_e7(message.lon),
-                                          alt_amsl_m=message.alt / 1000.0,
-                                          relative_alt_m=message.relative_alt / 1000.0, heading_deg=heading)
+                self._position = Position(
+                    lat_deg=from_e7(message.lat),
+                    lon_deg=from_e7(message.lon),
+                    alt_amsl_m=message.alt / 1000.0,
+                    relative_alt_m=message.relative_alt / 1000.0,
+                    heading_deg=heading,
+                )
             elif kind == "SYS_STATUS":
                 self._battery = _battery(message.voltage_battery, message.battery_remaining)
             elif kind == "BATTERY_STATUS":
@@ -305,11 +350,19 @@ class GroundLink:
                 self._statustext.append(message.text)
 
     def _acked(self, message: mavlink.MAVLink_message, command: int) -> bool:
-        return (self._from_vehicle(message) and message.command == command
-                and message.target_system in (self.source_system, 0))
+        return (
+            self._from_vehicle(message)
+            and message.command == command
+            and message.target_system in (self.source_system, 0)
+        )
 
-    def _command(self, command: int, make: Callable[[int], mavlink.MAVLink_message], what: str,
-                 allowed: Collection[int] = (mavlink.MAV_RESULT_ACCEPTED,)) -> int:
+    def _command(
+        self,
+        command: int,
+        make: Callable[[int], mavlink.MAVLink_message],
+        what: str,
+        allowed: Collection[int] = (mavlink.MAV_RESULT_ACCEPTED,),
+    ) -> int:
         """Send `make(attempt)` until its COMMAND_ACK comes, at most 1 + `command_retries` times.
 
         Returns the MAV_RESULT; CommandRefused unless it is in `allowed`."""
@@ -334,8 +387,10 @@ class GroundLink:
                         if message.result not in allowed:
                             self._refuse(box, texts, command, message.result, what)
                         return message.result
-        raise LinkError(f"no COMMAND_ACK for {what} ({command_name(command)}) from the vehicle "
-                        f"after {self.command_retries} retries")
+        raise LinkError(
+            f"no COMMAND_ACK for {what} ({command_name(command)}) from the vehicle "
+            f"after {self.command_retries} retries"
+        )
 
     def _refuse(self, box: _QueueInbox, texts: list[str], command: int, result: int, what: str) -> None:
         """Raise CommandRefused with the STATUSTEXT that came with the refusal, waiting briefly for it."""
@@ -349,14 +404,39 @@ class GroundLink:
             detail += ": " + "; ".join(texts)
         raise CommandRefused(detail, command=command, result=result, statustext=tuple(texts))
 
-    def command_long(self, command: int, what: str, *, param1: float = 0.0, param2: float = 0.0,
-                     param3: float = 0.0, param4: float = 0.0, param5: float = 0.0, param6: float = 0.0,
-                     param7: float = 0.0,
-                     allowed: Collection[int] = (mavlink.MAV_RESULT_ACCEPTED,)) -> int:
+    def command_long(
+        self,
+        command: int,
+        what: str,
+        *,
+        param1: float = 0.0,
+        param2: float = 0.0,
+        param3: float = 0.0,
+        param4: float = 0.0,
+        param5: float = 0.0,
+        param6: float = 0.0,
+        param7: float = 0.0,
+        allowed: Collection[int] = (mavlink.MAV_RESULT_ACCEPTED,),
+    ) -> int:
         """COMMAND_LONG `command` until acknowledged; the MAV_RESULT, CommandRefused unless `allowed`."""
-        return self._command(command, lambda attempt: mavlink.MAVLink_command_long_message(
-            self.target_system, self.target_component, command, attempt % 256, param1, param2, param3,
-            param4, param5, param6, param7), what, allowed)
+        return self._command(
+            command,
+            lambda attempt: mavlink.MAVLink_command_long_message(
+                self.target_system,
+                self.target_component,
+                command,
+                attempt % 256,
+                param1,
+                param2,
+                param3,
+                param4,
+                param5,
+                param6,
+                param7,
+            ),
+            what,
+            allowed,
+        )
 
     def set_mode(self, name: str) -> None:
         """Switch to ArduCopter flight mode `name` (GUIDED, AUTO, LAND, ...) and see it in a heartbeat."""
@@ -364,19 +444,28 @@ class GroundLink:
             raise ValueError(f"unknown ArduCopter mode {name!r}; known: {', '.join(sorted(ACM_MODES))}")
         number = ACM_MODES[name]
         with self.inbox(("HEARTBEAT",)) as box:
-            result = self.command_long(mavlink.MAV_CMD_DO_SET_MODE, f"mode {name}",
-                                       param1=mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2=number,
-                                       allowed=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED))
+            result = self.command_long(
+                mavlink.MAV_CMD_DO_SET_MODE,
+                f"mode {name}",
+                param1=mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                param2=number,
+                allowed=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED),
+            )
             if result == mavlink.MAV_RESULT_UNSUPPORTED:
-                self.send(mavlink.MAVLink_set_mode_message(self.target_system,
-                                                           mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number))
+                self.send(
+                    mavlink.MAVLink_set_mode_message(
+                        self.target_system, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number
+                    )
+                )
             deadline = time.monotonic() + MODE_TIMEOUT_S
             while (remaining_s := deadline - time.monotonic()) > 0:
                 message = box.get(remaining_s)
                 if message is not None and self._from_vehicle(message) and message.custom_mode == number:
                     return
-        raise LinkError(f"the vehicle did not switch to {name} within {MODE_TIMEOUT_S:.1f} s "
-                        f"(it reports {self.telemetry().mode})")
+        raise LinkError(
+            f"the vehicle did not switch to {name} within {MODE_TIMEOUT_S:.1f} s "
+            f"(it reports {self.telemetry().mode})"
+        )
 
     def arm(self) -> None:
         """Arm the motors (never forced); CommandRefused with the vehicle's PreArm text if it refuses."""
@@ -394,23 +483,55 @@ class GroundLink:
         """
         lat_e7, lon_e7 = to_e7(lat_deg), to_e7(lon_deg)
         if not self._reposition_by_target:
+
             def reposition(attempt: int) -> mavlink.MAVLink_command_int_message:
                 # param4 NaN: keep the current yaw
                 return mavlink.MAVLink_command_int_message(
-                    self.target_system, self.target_component, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                    mavlink.MAV_CMD_DO_REPOSITION, 0, 0, speed_m_s,
-                    mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, math.nan, lat_e7, lon_e7, alt_m)
+                    self.target_system,
+                    self.target_component,
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    mavlink.MAV_CMD_DO_REPOSITION,
+                    0,
+                    0,
+                    speed_m_s,
+                    mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE,
+                    0.0,
+                    math.nan,
+                    lat_e7,
+                    lon_e7,
+                    alt_m,
+                )
 
-            result = self._command(mavlink.MAV_CMD_DO_REPOSITION, reposition, "reposition",
-                                   allowed=(mavlink.MAV_RESULT_ACCEPTED, *_REPOSITION_FALLBACK_RESULTS))
+            result = self._command(
+                mavlink.MAV_CMD_DO_REPOSITION,
+                reposition,
+                "reposition",
+                allowed=(mavlink.MAV_RESULT_ACCEPTED, *_REPOSITION_FALLBACK_RESULTS),
+            )
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 return
             self._reposition_by_target = True
-        time_boot_ms = int((time.monotonic() - self.started_s) * 1000) % 2 ** 32
-        self.send(mavlink.MAVLink_set_position_target_global_int_message(
-            time_boot_ms, self.target_system, self.target_component,
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_TYPE_MASK, lat_e7, lon_e7, alt_m,
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        time_boot_ms = int((time.monotonic() - self.started_s) * 1000) % 2**32
+        self.send(
+            mavlink.MAVLink_set_position_target_global_int_message(
+                time_boot_ms,
+                self.target_system,
+                self.target_component,
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                POSITION_ONLY_TYPE_MASK,
+                lat_e7,
+                lon_e7,
+                alt_m,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+        )
 
     @property
     def reposition_by_target(self) -> bool:
@@ -423,18 +544,30 @@ class GroundLink:
         Returns the MAV_RESULT: ACCEPTED, or UNSUPPORTED from a vehicle (stock ArduPilot) that does
         not know the command, which is no error; any other result raises CommandRefused.
         """
-        return self.command_long(mavlink.MAV_CMD_USER_1, "schedule update", param1=node, param2=slot,
-                                 allowed=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED))
+        return self.command_long(
+            mavlink.MAV_CMD_USER_1,
+            "schedule update",
+            param1=node,
+            param2=slot,
+            allowed=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED),
+        )
 
     def request_message_interval(self, msg_id: int, hz: float) -> None:
         """Ask the vehicle to stream message `msg_id` at `hz` (0: stop it)."""
         interval_us = 1e6 / hz if hz > 0 else -1.0  # -1 disables the stream
-        self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, f"message interval for {msg_id}",
-                          param1=msg_id, param2=interval_us)
+        self.command_long(
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            f"message interval for {msg_id}",
+            param1=msg_id,
+            param2=interval_us,
+        )
 
     def land(self) -> None:
         """Land where the vehicle is: MAV_CMD_NAV_LAND, or mode LAND where that is unsupported."""
-        result = self.command_long(mavlink.MAV_CMD_NAV_LAND, "land",
-                                   allowed=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED))
+        result = self.command_long(
+            mavlink.MAV_CMD_NAV_LAND,
+            "land",
+            allowed=(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_UNSUPPORTED),
+        )
         if result == mavlink.MAV_RESULT_UNSUPPORTED:
             self.set_mode("LAND")

@@ -1,4 +1,5 @@
-"""Grid cells to geodetic positions and back, around a geodetic origin (MAVLINK.md, grid cell to geodetic).
+"""Grid cells to geodetic positions and back, around a geodetic origin (docs/mavlink.md, "Grid cell
+to geodetic").
 
 Cell (i, j) has its centre `cell_size_m * i` metres east and `cell_size_m * j` metres north of the
 origin, on the local East-North-Up tangent plane. MAVLink carries latitude and longitude as integer
@@ -43,12 +44,14 @@ def cell_to_enu(cell: tuple[int, int], cell_size_m: float) -> tuple[float, float
     return cell_size_m * i, cell_size_m * j
 
 
-def cell_to_geodetic(cell: tuple[int, int], cell_size_m: float,
-                     origin: GeoOrigin = CMAC) -> tuple[float, float]:
+def cell_to_geodetic(
+    cell: tuple[int, int], cell_size_m: float, origin: GeoOrigin = CMAC
+) -> tuple[float, float]:
     """(lat_deg, lon_deg) of the centre of `cell`."""
     east_m, north_m = cell_to_enu(cell, cell_size_m)
-    lat_deg, lon_deg, _ = pymap3d.enu2geodetic(east_m, north_m, 0.0, origin.lat_deg, origin.lon_deg,
-                                                origin.alt_amsl_m)
+    lat_deg, lon_deg, _ = pymap3d.enu2geodetic(
+        east_m, north_m, 0.0, origin.lat_deg, origin.lon_deg, origin.alt_amsl_m
+    )
     return float(lat_deg), float(lon_deg)
 
 
@@ -58,18 +61,22 @@ def geodetic_to_enu(lat_deg: float, lon_deg: float, origin: GeoOrigin = CMAC) ->
     The planner flies a constant height above the origin, so the position's own altitude is not
     needed: over a 1 km grid it moves east and north by well under a millimetre.
     """
-    east_m, north_m, _ = pymap3d.geodetic2enu(lat_deg, lon_deg, origin.alt_amsl_m, origin.lat_deg,
-                                              origin.lon_deg, origin.alt_amsl_m)
+    east_m, north_m, _ = pymap3d.geodetic2enu(
+        lat_deg, lon_deg, origin.alt_amsl_m, origin.lat_deg, origin.lon_deg, origin.alt_amsl_m
+    )
     return float(east_m), float(north_m)
 
 
-def geodetic_to_cell(lat_deg: float, lon_deg: float, cell_size_m: float, origin: GeoOrigin,
-                     grid_size: int) -> tuple[int, int]:
+def geodetic_to_cell(
+    lat_deg: float, lon_deg: float, cell_size_m: float, origin: GeoOrigin, grid_size: int
+) -> tuple[int, int]:
     """The grid cell whose centre is nearest to the position; ValueError when that is off the grid."""
     east_m, north_m = geodetic_to_enu(lat_deg, lon_deg, origin)
     cell = (round(east_m / cell_size_m), round(north_m / cell_size_m))
     if not all(0 <= k < grid_size for k in cell):
-        raise ValueError(f"position ({lat_deg:.7f}, {lon_deg:.7f}) is {east_m:.1f} m east and "
-                         f"{north_m:.1f} m north of the origin, outside the {grid_size} x {grid_size} "
-                         f"grid of {cell_size_m:g} m cells")
+        raise ValueError(
+            f"position ({lat_deg:.7f}, {lon_deg:.7f}) is {east_m:.1f} m east and "
+            f"{north_m:.1f} m north of the origin, outside the {grid_size} x {grid_size} "
+            f"grid of {cell_size_m:g} m cells"
+        )
     return cell

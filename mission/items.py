@@ -92,19 +92,57 @@ def to_record(command: MissionCommand, seq: int, *, current: int = 0) -> Mission
     match command:
         case Takeoff(alt_m=alt_m):
             # x = y = 0: take off where the vehicle stands
-            return MissionItem(frame=_RELATIVE, command=mavlink.MAV_CMD_NAV_TAKEOFF, param1=0.0,
-                               param2=0.0, param3=0.0, param4=0.0, x=0, y=0, z=alt_m, **common)
+            return MissionItem(
+                frame=_RELATIVE,
+                command=mavlink.MAV_CMD_NAV_TAKEOFF,
+                param1=0.0,
+                param2=0.0,
+                param3=0.0,
+                param4=0.0,
+                x=0,
+                y=0,
+                z=alt_m,
+                **common,
+            )
         case Waypoint(lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m, hold_s=hold_s):
-            return MissionItem(frame=_RELATIVE, command=mavlink.MAV_CMD_NAV_WAYPOINT, param1=hold_s,
-                               param2=0.0, param3=0.0, param4=0.0, x=to_e7(lat_deg), y=to_e7(lon_deg),
-                               z=alt_m, **common)
+            return MissionItem(
+                frame=_RELATIVE,
+                command=mavlink.MAV_CMD_NAV_WAYPOINT,
+                param1=hold_s,
+                param2=0.0,
+                param3=0.0,
+                param4=0.0,
+                x=to_e7(lat_deg),
+                y=to_e7(lon_deg),
+                z=alt_m,
+                **common,
+            )
         case ScheduleUpdate(node=node, slot=slot):
-            return MissionItem(frame=mavlink.MAV_FRAME_MISSION,
-                               command=mavlink.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=node, param2=slot,
-                               param3=0.0, param4=0.0, x=0, y=0, z=0.0, **common)
+            return MissionItem(
+                frame=mavlink.MAV_FRAME_MISSION,
+                command=mavlink.MAV_CMD_DO_SEND_SCRIPT_MESSAGE,
+                param1=node,
+                param2=slot,
+                param3=0.0,
+                param4=0.0,
+                x=0,
+                y=0,
+                z=0.0,
+                **common,
+            )
         case Land(lat_deg=lat_deg, lon_deg=lon_deg):
-            return MissionItem(frame=_RELATIVE, command=mavlink.MAV_CMD_NAV_LAND, param1=0.0, param2=0.0,
-                               param3=0.0, param4=0.0, x=to_e7(lat_deg), y=to_e7(lon_deg), z=0.0, **common)
+            return MissionItem(
+                frame=_RELATIVE,
+                command=mavlink.MAV_CMD_NAV_LAND,
+                param1=0.0,
+                param2=0.0,
+                param3=0.0,
+                param4=0.0,
+                x=to_e7(lat_deg),
+                y=to_e7(lon_deg),
+                z=0.0,
+                **common,
+            )
     raise TypeError(f"not a mission command: {command!r}")
 
 
@@ -120,39 +158,74 @@ def from_record(record: MissionItem) -> MissionCommand:
         case mavlink.MAV_CMD_NAV_TAKEOFF:
             return Takeoff(alt_m=record.z)
         case mavlink.MAV_CMD_NAV_WAYPOINT:
-            return Waypoint(lat_deg=from_e7(record.x), lon_deg=from_e7(record.y), alt_m=record.z,
-                            hold_s=record.param1)
+            return Waypoint(
+                lat_deg=from_e7(record.x), lon_deg=from_e7(record.y), alt_m=record.z, hold_s=record.param1
+            )
         case mavlink.MAV_CMD_DO_SEND_SCRIPT_MESSAGE:
-            return ScheduleUpdate(node=_whole(record.param1, "the node (param1)", record),
-                                  slot=_whole(record.param2, "the slot (param2)", record))
+            return ScheduleUpdate(
+                node=_whole(record.param1, "the node (param1)", record),
+                slot=_whole(record.param2, "the slot (param2)", record),
+            )
         case mavlink.MAV_CMD_NAV_LAND:
             return Land(lat_deg=from_e7(record.x), lon_deg=from_e7(record.y))
-    raise ValueError(f"mission item {record.seq}: command {command_name(record.command)} is not one "
-                     f"the planner uses")
+    raise ValueError(
+        f"mission item {record.seq}: command {command_name(record.command)} is not one the planner uses"
+    )
 
 
-def to_message(record: MissionItem, target_system: int, target_component: int,
-               mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION
-               ) -> mavlink.MAVLink_mission_item_int_message:
+def to_message(
+    record: MissionItem,
+    target_system: int,
+    target_component: int,
+    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+) -> mavlink.MAVLink_mission_item_int_message:
     """MISSION_ITEM_INT carrying `record` to a vehicle."""
     return mavlink.MAVLink_mission_item_int_message(
-        target_system=target_system, target_component=target_component, seq=record.seq,
-        frame=record.frame, command=record.command, current=record.current,
-        autocontinue=record.autocontinue, param1=record.param1, param2=record.param2,
-        param3=record.param3, param4=record.param4, x=record.x, y=record.y, z=record.z,
-        mission_type=mission_type)
+        target_system=target_system,
+        target_component=target_component,
+        seq=record.seq,
+        frame=record.frame,
+        command=record.command,
+        current=record.current,
+        autocontinue=record.autocontinue,
+        param1=record.param1,
+        param2=record.param2,
+        param3=record.param3,
+        param4=record.param4,
+        x=record.x,
+        y=record.y,
+        z=record.z,
+        mission_type=mission_type,
+    )
 
 
 def from_message(message: mavlink.MAVLink_mission_item_int_message) -> MissionItem:
     """The record that a received MISSION_ITEM_INT carries."""
-    return MissionItem(seq=message.seq, frame=message.frame, command=message.command,
-                       current=message.current, autocontinue=message.autocontinue,
-                       param1=message.param1, param2=message.param2, param3=message.param3,
-                       param4=message.param4, x=message.x, y=message.y, z=message.z)
+    return MissionItem(
+        seq=message.seq,
+        frame=message.frame,
+        command=message.command,
+        current=message.current,
+        autocontinue=message.autocontinue,
+        param1=message.param1,
+        param2=message.param2,
+        param3=message.param3,
+        param4=message.param4,
+        x=message.x,
+        y=message.y,
+        z=message.z,
+    )
 
 
-def build_mission(route_cells: list[tuple[int, int]], schedule: list[int], cell_size_m: float,
-                  height_m: float, origin: GeoOrigin = CMAC, *, home: bool = True) -> list[MissionItem]:
+def build_mission(
+    route_cells: list[tuple[int, int]],
+    schedule: list[int],
+    cell_size_m: float,
+    height_m: float,
+    origin: GeoOrigin = CMAC,
+    *,
+    home: bool = True,
+) -> list[MissionItem]:
     """The mission that flies `route_cells` at `height_m` and schedules `schedule`, ArduPilot's way.
 
     `route_cells` is L_u(1) .. L_u(tau + 1) and `schedule[n - 1]` the node scheduled in slot n
@@ -163,8 +236,10 @@ def build_mission(route_cells: list[tuple[int, int]], schedule: list[int], cell_
     reaches it, and the update is sent from L_u(n), before the move), then land at L_u(tau + 1).
     """
     if len(route_cells) != len(schedule) + 1:
-        raise ValueError(f"a route of tau + 1 cells needs a schedule of tau slots: got "
-                         f"{len(route_cells)} cells and {len(schedule)} slots")
+        raise ValueError(
+            f"a route of tau + 1 cells needs a schedule of tau slots: got "
+            f"{len(route_cells)} cells and {len(schedule)} slots"
+        )
     commands: list[MissionCommand] = []
     if home:  # the vehicle's home is where the route starts
         commands.append(Waypoint(*cell_to_geodetic(route_cells[0], cell_size_m, origin), 0.0))

@@ -2,7 +2,7 @@
 
 Runs over a bare pymavlink connection or any `mission.channel.Channel` (such as
 `mission.control.GroundLink`). Timeouts and retries follow the spec and QGroundControl
-(MAVLINK.md): 250 ms per item, 1500 ms for an acknowledgement, 5 retries. Every wait is bounded,
+(docs/mavlink.md): 250 ms per item, 1500 ms for an acknowledgement, 5 retries. Every wait is bounded,
 and lost messages are made good by resending, so transfers complete over a lossy link.
 """
 
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -36,8 +37,13 @@ def mission_result_name(result: int) -> str:
     return entry.name if entry is not None else str(result)
 
 
-def _addressed(message: mavlink.MAVLink_message, channel: Channel, target_system: int,
-               target_component: int, mission_type: int) -> bool:
+def _addressed(
+    message: mavlink.MAVLink_message,
+    channel: Channel,
+    target_system: int,
+    target_component: int,
+    mission_type: int,
+) -> bool:
     """Whether `message` comes from the vehicle, for us, about this mission type."""
     if message.get_srcSystem() != target_system:
         return False
@@ -48,8 +54,9 @@ def _addressed(message: mavlink.MAVLink_message, channel: Channel, target_system
     return message.mission_type == mission_type
 
 
-def _next(inbox: Inbox, deadline: float, accept: Callable[[mavlink.MAVLink_message], bool]
-          ) -> mavlink.MAVLink_message | None:
+def _next(
+    inbox: Inbox, deadline: float, accept: Callable[[mavlink.MAVLink_message], bool]
+) -> mavlink.MAVLink_message | None:
     """The next accepted message before `deadline` (time.monotonic), or None."""
     while (remaining_s := deadline - time.monotonic()) > 0:
         message = inbox.get(remaining_s)
@@ -64,10 +71,17 @@ def _check_sequence(items: list[MissionItem]) -> None:
             raise ValueError(f"mission item {index} has seq {item.seq}: items must be numbered 0, 1, 2, ...")
 
 
-def upload_mission(conn: mavutil.mavfile | Channel, items: list[MissionItem], target_system: int,
-                   target_component: int, *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-                   item_timeout_s: float = ITEM_TIMEOUT_S, ack_timeout_s: float = ACK_TIMEOUT_S,
-                   retries: int = RETRIES) -> None:
+def upload_mission(
+    conn: mavutil.mavfile | Channel,
+    items: list[MissionItem],
+    target_system: int,
+    target_component: int,
+    *,
+    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+    item_timeout_s: float = ITEM_TIMEOUT_S,
+    ack_timeout_s: float = ACK_TIMEOUT_S,
+    retries: int = RETRIES,
+) -> None:
     """Write `items` (numbered 0, 1, ...) to the vehicle as its mission; MissionError if it refuses.
 
     MISSION_COUNT, then every MISSION_REQUEST_INT or MISSION_REQUEST answered with MISSION_ITEM_INT,
@@ -83,8 +97,9 @@ def upload_mission(conn: mavutil.mavfile | Channel, items: list[MissionItem], ta
     _check_sequence(items)
     channel = channel_of(conn)
     count = len(items)
-    count_message = mavlink.MAVLink_mission_count_message(target_system, target_component, count,
-                                                          mission_type)
+    count_message = mavlink.MAVLink_mission_count_message(
+        target_system, target_component, count, mission_type
+    )
 
     def accept(message: mavlink.MAVLink_message) -> bool:
         return _addressed(message, channel, target_system, target_component, mission_type)
@@ -104,18 +119,23 @@ def upload_mission(conn: mavutil.mavfile | Channel, items: list[MissionItem], ta
                 if highest < 0:
                     count_resends += 1
                     if count_resends > retries:
-                        raise MissionError(f"mission upload failed: no request for item 0 from the "
-                                           f"vehicle after {retries} retries")
+                        raise MissionError(
+                            f"mission upload failed: no request for item 0 from the "
+                            f"vehicle after {retries} retries"
+                        )
                 else:
                     silent_waits += 1
                     if highest < count - 1 and silent_waits < retries:
                         continue  # the vehicle re-requests what it lost
                     restarts += 1
                     if restarts > retries:
-                        waiting_for = ("MISSION_ACK" if highest == count - 1
-                                       else f"request for item {highest + 1}")
-                        raise MissionError(f"mission upload failed: no {waiting_for} from the vehicle "
-                                           f"after {retries} restarts")
+                        waiting_for = (
+                            "MISSION_ACK" if highest == count - 1 else f"request for item {highest + 1}"
+                        )
+                        raise MissionError(
+                            f"mission upload failed: no {waiting_for} from the vehicle "
+                            f"after {retries} restarts"
+                        )
                     highest, silent_waits = -1, 0
                 channel.send(count_message)
                 continue
@@ -132,10 +152,21 @@ def upload_mission(conn: mavutil.mavfile | Channel, items: list[MissionItem], ta
             count_resends = silent_waits = 0
 
 
-def _exchange(channel: Channel, inbox: Inbox, request: mavlink.MAVLink_message,
-              addressed: Callable[[mavlink.MAVLink_message], bool],
-              is_answer: Callable[[mavlink.MAVLink_message], bool], timeout_s: float, retries: int,
-              what: str, refused: str) -> mavlink.MAVLink_message:
+def _item_with_seq(seq: int) -> Callable[[Any], bool]:
+    return lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq
+
+
+def _exchange(
+    channel: Channel,
+    inbox: Inbox,
+    request: mavlink.MAVLink_message,
+    addressed: Callable[[mavlink.MAVLink_message], bool],
+    is_answer: Callable[[mavlink.MAVLink_message], bool],
+    timeout_s: float,
+    retries: int,
+    what: str,
+    refused: str,
+) -> mavlink.MAVLink_message:
     """Send `request` until its answer comes, at most 1 + `retries` times.
 
     A MISSION_ACK other than ACCEPTED (or ArduPilot's non-final INVALID_SEQUENCE) raises
@@ -152,9 +183,15 @@ def _exchange(channel: Channel, inbox: Inbox, request: mavlink.MAVLink_message,
     raise MissionError(f"no {what} from the vehicle after {retries} retries")
 
 
-def download_mission(conn: mavutil.mavfile | Channel, target_system: int, target_component: int, *,
-                     mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-                     item_timeout_s: float = ITEM_TIMEOUT_S, retries: int = RETRIES) -> list[MissionItem]:
+def download_mission(
+    conn: mavutil.mavfile | Channel,
+    target_system: int,
+    target_component: int,
+    *,
+    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+    item_timeout_s: float = ITEM_TIMEOUT_S,
+    retries: int = RETRIES,
+) -> list[MissionItem]:
     """The vehicle's mission: MISSION_REQUEST_LIST, MISSION_COUNT, a MISSION_REQUEST_INT per item
     (each resent up to `retries` times), then MISSION_ACK ACCEPTED to end the transfer.
 
@@ -168,27 +205,54 @@ def download_mission(conn: mavutil.mavfile | Channel, target_system: int, target
 
     refused = "vehicle refused the mission download"
     with channel.inbox(("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK")) as inbox:
-        request_list = mavlink.MAVLink_mission_request_list_message(target_system, target_component,
-                                                                    mission_type)
-        listing = _exchange(channel, inbox, request_list, addressed,
-                            lambda m: m.get_type() == "MISSION_COUNT", item_timeout_s, retries,
-                            "MISSION_COUNT", refused)
+        request_list = mavlink.MAVLink_mission_request_list_message(
+            target_system, target_component, mission_type
+        )
+        listing = _exchange(
+            channel,
+            inbox,
+            request_list,
+            addressed,
+            lambda m: m.get_type() == "MISSION_COUNT",
+            item_timeout_s,
+            retries,
+            "MISSION_COUNT",
+            refused,
+        )
         items = []
         for seq in range(listing.count):
-            request = mavlink.MAVLink_mission_request_int_message(target_system, target_component, seq,
-                                                                  mission_type)
-            reply = _exchange(channel, inbox, request, addressed,
-                              lambda m, seq=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq,
-                              item_timeout_s, retries, f"MISSION_ITEM_INT {seq}", refused)
+            request = mavlink.MAVLink_mission_request_int_message(
+                target_system, target_component, seq, mission_type
+            )
+            reply = _exchange(
+                channel,
+                inbox,
+                request,
+                addressed,
+                _item_with_seq(seq),
+                item_timeout_s,
+                retries,
+                f"MISSION_ITEM_INT {seq}",
+                refused,
+            )
             items.append(from_message(reply))
-        channel.send(mavlink.MAVLink_mission_ack_message(target_system, target_component,
-                                                         mavlink.MAV_MISSION_ACCEPTED, mission_type))
+        channel.send(
+            mavlink.MAVLink_mission_ack_message(
+                target_system, target_component, mavlink.MAV_MISSION_ACCEPTED, mission_type
+            )
+        )
     return items
 
 
-def clear_mission(conn: mavutil.mavfile | Channel, target_system: int, target_component: int, *,
-                  mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION, ack_timeout_s: float = ACK_TIMEOUT_S,
-                  retries: int = RETRIES) -> None:
+def clear_mission(
+    conn: mavutil.mavfile | Channel,
+    target_system: int,
+    target_component: int,
+    *,
+    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+    ack_timeout_s: float = ACK_TIMEOUT_S,
+    retries: int = RETRIES,
+) -> None:
     """Delete the vehicle's mission: MISSION_CLEAR_ALL until MISSION_ACK ACCEPTED."""
     channel = channel_of(conn)
 
@@ -196,7 +260,14 @@ def clear_mission(conn: mavutil.mavfile | Channel, target_system: int, target_co
         return _addressed(message, channel, target_system, target_component, mission_type)
 
     with channel.inbox(("MISSION_ACK",)) as inbox:
-        _exchange(channel, inbox,
-                  mavlink.MAVLink_mission_clear_all_message(target_system, target_component, mission_type),
-                  addressed, lambda m: m.type == mavlink.MAV_MISSION_ACCEPTED, ack_timeout_s, retries,
-                  "MISSION_ACK", "vehicle refused to clear the mission")
+        _exchange(
+            channel,
+            inbox,
+            mavlink.MAVLink_mission_clear_all_message(target_system, target_component, mission_type),
+            addressed,
+            lambda m: m.type == mavlink.MAV_MISSION_ACCEPTED,
+            ack_timeout_s,
+            retries,
+            "MISSION_ACK",
+            "vehicle refused to clear the mission",
+        )

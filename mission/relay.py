@@ -51,7 +51,8 @@ class LossyRelay:
             while not self._stop.is_set():
                 for key, _ in selector.select(POLL_S):
                     try:
-                        data, addr = key.fileobj.recvfrom(MAX_DATAGRAM)
+                        sock: socket.socket = key.fileobj  # type: ignore[assignment]  # registered above
+                        data, addr = sock.recvfrom(MAX_DATAGRAM)
                     except OSError:
                         continue  # an ICMP port-unreachable from a peer that is gone
                     if key.data == "up":

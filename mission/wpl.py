@@ -9,13 +9,26 @@ their shortest exact form, so reading a written file gives back the very same it
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from mission.geo import E7
 from mission.items import MissionItem
 
 HEADER = "QGC WPL 110"
-FIELDS = ("seq", "current", "frame", "command", "param1", "param2", "param3", "param4", "x", "y", "z",
-          "autocontinue")
+FIELDS = (
+    "seq",
+    "current",
+    "frame",
+    "command",
+    "param1",
+    "param2",
+    "param3",
+    "param4",
+    "x",
+    "y",
+    "z",
+    "autocontinue",
+)
 
 
 class WplError(ValueError):
@@ -30,9 +43,20 @@ def _degrees_e7(value_e7: int) -> str:
 
 
 def _line(item: MissionItem) -> str:
-    fields = (item.seq, item.current, item.frame, item.command, repr(item.param1), repr(item.param2),
-              repr(item.param3), repr(item.param4), _degrees_e7(item.x), _degrees_e7(item.y),
-              repr(item.z), item.autocontinue)
+    fields = (
+        item.seq,
+        item.current,
+        item.frame,
+        item.command,
+        repr(item.param1),
+        repr(item.param2),
+        repr(item.param3),
+        repr(item.param4),
+        _degrees_e7(item.x),
+        _degrees_e7(item.y),
+        repr(item.z),
+        item.autocontinue,
+    )
     return "\t".join(str(field) for field in fields)
 
 
@@ -50,7 +74,7 @@ def _parse_line(path: str | Path, line_no: int, line: str, expected_seq: int) ->
     if len(fields) != len(FIELDS):
         raise fail(f"expected {len(FIELDS)} tab-separated fields ({' '.join(FIELDS)}), got {len(fields)}")
     values = dict(zip(FIELDS, fields))
-    parsed: dict[str, int | float] = {}
+    parsed: dict[str, Any] = {}  # ints and floats by field, checked above
     for name in ("seq", "current", "frame", "command", "autocontinue"):
         try:
             parsed[name] = int(values[name])

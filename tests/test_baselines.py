@@ -4,12 +4,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from planner.baselines import (BeamPolicy, DistancePolicy, ExactPolicy, RandomWalkPolicy,
-                               make_policy)
-from planner.policies import run_episode
-from planner.solver import solve_exact
 from test_solver import exhaustive_cost_to_go
+
+from planner.policies.base import run_episode
+from planner.policies.baselines import BeamPolicy, DistancePolicy, ExactPolicy, RandomWalkPolicy, make_policy
+from planner.search.solver import solve_exact
 from twin.model import Model, State, theorem1_bounds
 from twin.scenario import load_scenario, scenario_from_dict
 
@@ -24,9 +23,19 @@ def labels(model: Model, actions: list[int]) -> list[list]:
 
 def line_scenario(battery_quanta: int) -> Model:
     """A 5 x 5 grid flown straight east from (0, 2) to (4, 2) with no slack, one node at (2, 3)."""
-    return Model(scenario_from_dict({
-        "grid_size": 5, "cell_size_m": 100, "height_m": 100, "start": [0, 2], "final": [4, 2],
-        "tau": 4, "nodes": [{"cell": [2, 3], "battery_quanta": battery_quanta}]}))
+    return Model(
+        scenario_from_dict(
+            {
+                "grid_size": 5,
+                "cell_size_m": 100,
+                "height_m": 100,
+                "start": [0, 2],
+                "final": [4, 2],
+                "tau": 4,
+                "nodes": [{"cell": [2, 3], "battery_quanta": battery_quanta}],
+            }
+        )
+    )
 
 
 @st.composite
@@ -38,12 +47,25 @@ def small_scenarios(draw, identical: bool = False):
     distance = abs(start[0] - final[0]) + abs(start[1] - final[1])
     m = draw(st.integers(1, 3))
     battery, aoi_max = draw(st.integers(0, 8)), draw(st.integers(m if identical else 1, 7))
-    nodes = [{"cell": draw(cell),
-              "battery_quanta": battery if identical else draw(st.integers(0, 8)),
-              "aoi_max": aoi_max if identical else draw(st.integers(1, 7))} for _ in range(m)]
-    return scenario_from_dict({"grid_size": g, "cell_size_m": 100, "height_m": 100,
-                               "start": start, "final": final,
-                               "tau": draw(st.integers(max(1, distance), 8)), "nodes": nodes})
+    nodes = [
+        {
+            "cell": draw(cell),
+            "battery_quanta": battery if identical else draw(st.integers(0, 8)),
+            "aoi_max": aoi_max if identical else draw(st.integers(1, 7)),
+        }
+        for _ in range(m)
+    ]
+    return scenario_from_dict(
+        {
+            "grid_size": g,
+            "cell_size_m": 100,
+            "height_m": 100,
+            "start": start,
+            "final": final,
+            "tau": draw(st.integers(max(1, distance), 8)),
+            "nodes": nodes,
+        }
+    )
 
 
 def all_policies():
@@ -52,23 +74,29 @@ def all_policies():
 
 # --- the factory ----------------------------------------------------------------------------------
 
+
 def test_make_policy_builds_each_policy_by_name():
     built = {name: make_policy(name) for name in ("distance", "random", "exact", "beam")}
     assert {name: type(p) for name, p in built.items()} == {
-        "distance": DistancePolicy, "random": RandomWalkPolicy, "exact": ExactPolicy,
-        "beam": BeamPolicy}
+        "distance": DistancePolicy,
+        "random": RandomWalkPolicy,
+        "exact": ExactPolicy,
+        "beam": BeamPolicy,
+    }
     assert all(p.name == name for name, p in built.items())
     assert make_policy("beam", width=7).width == 7
     assert make_policy("exact", time_limit_s=5).time_limit_s == 5
 
 
 def test_make_policy_rejects_unknown_names_listing_the_known_ones():
-    with pytest.raises(ValueError, match="unknown policy 'dqn': known policies are "
-                                         "distance, random, exact, beam"):
+    with pytest.raises(
+        ValueError, match="unknown policy 'dqn': known policies are distance, random, exact, beam"
+    ):
         make_policy("dqn")
 
 
 # --- distance-based ---------------------------------------------------------------------------------
+
 
 def test_distance_policy_on_scenario_1_updates_within_two_cells_of_the_node():
     model = paper("paper-1-y5")  # the straight flight passes over the node at (5, 5)
@@ -85,8 +113,7 @@ def test_distance_policy_on_scenario_2_climbs_until_no_slack_and_never_gets_clos
     # toward node 1 at (2, 10) along y (the larger difference) until the slack is 0 at (0, 8),
     # then toward L_f = (10, 5), the larger difference first; (2, 8) and (8, 8) are exactly
     # 2 cells from the nodes: not less than 2
-    assert labels(model, actions) == ([["N", 0]] * 3 + [["E", 0]] * 8
-                                      + [["S", 0], ["E", 0]] * 2 + [["S", 0]])
+    assert labels(model, actions) == ([["N", 0]] * 3 + [["E", 0]] * 8 + [["S", 0], ["E", 0]] * 2 + [["S", 0]])
     assert g == sum(range(1, 17))
 
 
@@ -96,12 +123,15 @@ def test_distance_policy_schedules_only_what_the_battery_pays(battery_quanta, g)
     assert run_episode(model, DistancePolicy())[0] == g
 
 
-@pytest.mark.parametrize("cell, aoi, move", [
-    ((0, 5), (1, 1), "N"),  # AoI tie: node 1 at (2, 10); |dy| = 5 > |dx| = 2
-    ((0, 5), (1, 2), "E"),  # node 2 at (8, 10): |dx| = 8 > |dy| = 5
-    ((3, 5), (1, 2), "E"),  # |dx| = |dy| = 5: x first
-    ((8, 10), (1, 2), "I"),  # above the node with the largest AoI: stay
-])
+@pytest.mark.parametrize(
+    "cell, aoi, move",
+    [
+        ((0, 5), (1, 1), "N"),  # AoI tie: node 1 at (2, 10); |dy| = 5 > |dx| = 2
+        ((0, 5), (1, 2), "E"),  # node 2 at (8, 10): |dx| = 8 > |dy| = 5
+        ((3, 5), (1, 2), "E"),  # |dx| = |dy| = 5: x first
+        ((8, 10), (1, 2), "I"),  # above the node with the largest AoI: stay
+    ],
+)
 def test_distance_policy_steps_toward_the_oldest_node_along_the_larger_difference(cell, aoi, move):
     model = paper("paper-2")
     policy = DistancePolicy()
@@ -130,12 +160,13 @@ def test_distance_policy_falls_back_to_a_feasible_move_toward_the_final_cell():
 
 # --- random walk ----------------------------------------------------------------------------------
 
+
 def test_random_walk_is_reproducible_by_seed():
     model = paper("paper-4-tau30")
-    assert run_episode(model, RandomWalkPolicy(), seed=3) == run_episode(model, RandomWalkPolicy(),
-                                                                         seed=3)
-    assert run_episode(model, RandomWalkPolicy(), seed=3)[1] != \
-        run_episode(model, RandomWalkPolicy(), seed=4)[1]
+    assert run_episode(model, RandomWalkPolicy(), seed=3) == run_episode(model, RandomWalkPolicy(), seed=3)
+    assert (
+        run_episode(model, RandomWalkPolicy(), seed=3)[1] != run_episode(model, RandomWalkPolicy(), seed=4)[1]
+    )
 
 
 def test_random_walk_draws_every_feasible_action_and_nothing_else():
@@ -149,6 +180,7 @@ def test_random_walk_draws_every_feasible_action_and_nothing_else():
 
 
 # --- the solvers as policies ----------------------------------------------------------------------
+
 
 def test_exact_policy_plays_the_optimal_schedule():
     model = paper("paper-2")
@@ -180,10 +212,10 @@ def test_exact_policy_plans_again_after_the_flight_deviates():
 
 # --- properties of every policy -------------------------------------------------------------------
 
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(small_scenarios(), st.integers(0, 2 ** 16))
-def test_no_policy_takes_an_infeasible_action_and_every_episode_ends_at_the_final_cell(
-        scenario, seed):
+@given(small_scenarios(), st.integers(0, 2**16))
+def test_no_policy_takes_an_infeasible_action_and_every_episode_ends_at_the_final_cell(scenario, seed):
     model = Model(scenario)
     for policy in all_policies():
         _, actions = run_episode(model, policy, seed=seed)  # checked steps raise if infeasible
@@ -201,7 +233,7 @@ def test_every_policy_lies_within_theorem_1_on_the_papers_identical_nodes(name):
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(small_scenarios(identical=True), st.integers(0, 2 ** 16))
+@given(small_scenarios(identical=True), st.integers(0, 2**16))
 def test_every_policy_lies_within_theorem_1_for_identical_nodes(scenario, seed):
     model = Model(scenario)
     lo, hi = theorem1_bounds(model.num_nodes, model.tau, int(model.aoi_max[0]))

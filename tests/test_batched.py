@@ -20,12 +20,27 @@ def scenarios(draw, weights=st.integers(1, 16).map(lambda k: k / 8)):
     distance = abs(start[0] - final[0]) + abs(start[1] - final[1])
     num_nodes = draw(st.integers(1, 3))
     aoi_max = draw(st.lists(st.integers(1, 9), min_size=num_nodes, max_size=num_nodes))
-    nodes = [{"cell": draw(cells), "battery_quanta": draw(st.integers(0, 20)), "aoi_max": cap,
-              "weight": draw(weights)} for cap in aoi_max]
-    return scenario_from_dict({
-        "grid_size": g, "cell_size_m": 100, "height_m": 100, "start": start, "final": final,
-        "tau": draw(st.integers(max(distance, 1), distance + 7)),
-        "initial_aoi": draw(st.integers(1, min(aoi_max))), "nodes": nodes})
+    nodes = [
+        {
+            "cell": draw(cells),
+            "battery_quanta": draw(st.integers(0, 20)),
+            "aoi_max": cap,
+            "weight": draw(weights),
+        }
+        for cap in aoi_max
+    ]
+    return scenario_from_dict(
+        {
+            "grid_size": g,
+            "cell_size_m": 100,
+            "height_m": 100,
+            "start": start,
+            "final": final,
+            "tau": draw(st.integers(max(distance, 1), distance + 7)),
+            "initial_aoi": draw(st.integers(1, min(aoi_max))),
+            "nodes": nodes,
+        }
+    )
 
 
 def random_feasible(mask, rng) -> int:
@@ -48,8 +63,9 @@ def run_side_by_side(scenario, num_envs: int, seed: int):
     actions_of = [[] for _ in scalars]
     rewards_of = [[] for _ in scalars]
     while any(o is None for o in final_obs):
-        actions = np.array([random_feasible(masks[i], rng) if final_obs[i] is None else 0
-                            for i in range(num_envs)])
+        actions = np.array(
+            [random_feasible(masks[i], rng) if final_obs[i] is None else 0 for i in range(num_envs)]
+        )
         obs, reward, terminated, mask = batched.step(actions)
         assert obs.dtype == np.float32 and reward.dtype == np.float64
         for i, env in enumerate(scalars):
@@ -73,8 +89,7 @@ def run_side_by_side(scenario, num_envs: int, seed: int):
 
 @settings(max_examples=60, deadline=None)
 @given(scenario=scenarios(), seed=st.integers(0, 2**32 - 1))
-def test_batched_equals_scalar_and_every_episode_ends_at_the_final_cell_with_return_minus_g(
-        scenario, seed):
+def test_batched_equals_scalar_and_every_episode_ends_at_the_final_cell_with_return_minus_g(scenario, seed):
     model = Model(scenario)
     for actions, rewards, final_obs in run_side_by_side(scenario, 4, seed):
         assert tuple(final_obs[:2]) == scenario.final
@@ -90,8 +105,17 @@ def test_batched_equals_scalar_bit_for_bit_with_any_weights(scenario, seed):
 
 def test_twenty_nodes_spread_masks_over_three_tables_and_still_match_the_scalar_env():
     nodes = [{"cell": [i % 5, i // 5], "battery_quanta": 2 + i % 7} for i in range(20)]
-    scenario = scenario_from_dict({"grid_size": 5, "cell_size_m": 100, "height_m": 100,
-                                   "start": [0, 0], "final": [4, 4], "tau": 14, "nodes": nodes})
+    scenario = scenario_from_dict(
+        {
+            "grid_size": 5,
+            "cell_size_m": 100,
+            "height_m": 100,
+            "start": [0, 0],
+            "final": [4, 4],
+            "tau": 14,
+            "nodes": nodes,
+        }
+    )
     batched = BatchedAoIEnv(scenario, 2)
     assert [t.shape for t in batched._mask_tables] == [(4096, 105), (4096, 105), (2, 105)]
     for seed in range(3):
@@ -104,6 +128,7 @@ def test_paper_presets_match_the_scalar_env():
 
 
 # --- state, reset and autoreset -----------------------------------------------------------------
+
 
 def test_reset_puts_every_env_in_the_initial_state():
     env = BatchedAoIEnv("paper-2", 3)
@@ -161,12 +186,16 @@ def test_returned_arrays_of_one_step_survive_the_next():
 
 # --- infeasible actions -------------------------------------------------------------------------
 
+
 def test_an_infeasible_action_raises_naming_the_env_and_the_reason():
     env = BatchedAoIEnv("paper-2", 3)
     env.reset()
     actions = [0, env.model.encode_action("E", 2), 0]
-    with pytest.raises(InfeasibleAction, match=r"^env 1, slot 1: node 2 needs 90 quanta to send "
-                                               r"from the UAV's cell \[0, 5\] but has 5$"):
+    with pytest.raises(
+        InfeasibleAction,
+        match=r"^env 1, slot 1: node 2 needs 90 quanta to send "
+        r"from the UAV's cell \[0, 5\] but has 5$",
+    ):
         env.step(actions)
     assert env.slot.tolist() == [1, 1, 1]
 

@@ -11,9 +11,16 @@ from planner.cli import main
 from twin.model import theorem1_bounds
 from twin.scenario import PRESETS
 
-# paper-2's optimal route (MODEL.md): north to y = 8, node 1 from (2, 8), node 2 from (8, 8), L_f.
-PAPER_2_OPTIMUM = ([["N", 0]] * 3 + [["E", 0]] * 2 + [["E", 1]] + [["E", 0]] * 5 + [["S", 2]]
-                   + [["S", 0]] * 2 + [["E", 0]] * 2)
+# paper-2's optimal route (docs/model.md): north to y = 8, node 1 from (2, 8), node 2 from (8, 8), L_f.
+PAPER_2_OPTIMUM = (
+    [["N", 0]] * 3
+    + [["E", 0]] * 2
+    + [["E", 1]]
+    + [["E", 0]] * 5
+    + [["S", 2]]
+    + [["S", 0]] * 2
+    + [["E", 0]] * 2
+)
 
 
 def run(capsys, *argv):
@@ -41,15 +48,23 @@ def test_scenarios_name_prints_yaml_that_loads_back(capsys):
 
 
 def test_simulate_the_paper_2_optimum_gives_82(capsys, tmp_path):
-    code, out, _ = run(capsys, "simulate", "paper-2", "--actions",
-                       actions_file(tmp_path, PAPER_2_OPTIMUM), "--json")
+    code, out, _ = run(
+        capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, PAPER_2_OPTIMUM), "--json"
+    )
     assert code == 0
     result = json.loads(out)
     assert result["sum_aoi"] == 82
     assert len(result["slots"]) == 16
     first, sixth = result["slots"][0], result["slots"][5]
-    assert first == {"slot": 1, "cell": [0, 5], "aoi": [1, 1], "battery": [5, 5], "slack": 6,
-                     "action": ["N", 0], "cost": 1.0}
+    assert first == {
+        "slot": 1,
+        "cell": [0, 5],
+        "aoi": [1, 1],
+        "battery": [5, 5],
+        "slack": 6,
+        "action": ["N", 0],
+        "cost": 1.0,
+    }
     assert sixth["cell"] == [2, 8] and sixth["action"] == ["E", 1]
     assert result["slots"][6]["battery"] == [0, 5]  # e_T = 1 + 0 + 2^2 = 5 quanta from (2, 8)
     assert result["slots"][6]["aoi"] == [1, 7]
@@ -57,8 +72,7 @@ def test_simulate_the_paper_2_optimum_gives_82(capsys, tmp_path):
 
 def test_simulate_fills_the_slots_after_arrival(capsys, tmp_path):
     pairs = [["E", 0]] * 10  # straight to L_f, arriving at slot 11 of 16
-    code, out, _ = run(capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, pairs),
-                       "--json")
+    code, out, _ = run(capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, pairs), "--json")
     assert code == 0
     result = json.loads(out)
     assert [s["action"] for s in result["slots"][10:]] == [["I", 0]] * 6
@@ -66,21 +80,25 @@ def test_simulate_fills_the_slots_after_arrival(capsys, tmp_path):
 
 
 def test_simulate_prints_a_trace_table(capsys, tmp_path):
-    code, out, _ = run(capsys, "simulate", "paper-2", "--actions",
-                       actions_file(tmp_path, PAPER_2_OPTIMUM))
+    code, out, _ = run(capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, PAPER_2_OPTIMUM))
     assert code == 0
     assert out.splitlines()[-1] == "sum-AoI G = 82  (final cell (10, 5))"
 
 
-@pytest.mark.parametrize("pairs, message", [
-    ([["I", 0]] * 7, "slot 7: move I to [0, 5] leaves 10 cells to the final cell [10, 5] with "
-                     "only 9 slots left"),
-    ([["E", 1]], "slot 1: node 1 needs 30 quanta to send from the UAV's cell [0, 5] but has 5"),
-    ([["X", 0]], "entry 0 (slot 1): move 'X' is not one of N S E W I"),
-    ([["E", 3]], "entry 0 (slot 1): node 3 is not an integer in 0..2"),
-    ({"E": 0}, "expected a JSON list of [move, node] pairs"),
-    ([["E", 0]] * 3, "slot 4: the actions end here, but the UAV is at [3, 5]"),
-])
+@pytest.mark.parametrize(
+    "pairs, message",
+    [
+        (
+            [["I", 0]] * 7,
+            "slot 7: move I to [0, 5] leaves 10 cells to the final cell [10, 5] with only 9 slots left",
+        ),
+        ([["E", 1]], "slot 1: node 1 needs 30 quanta to send from the UAV's cell [0, 5] but has 5"),
+        ([["X", 0]], "entry 0 (slot 1): move 'X' is not one of N S E W I"),
+        ([["E", 3]], "entry 0 (slot 1): node 3 is not an integer in 0..2"),
+        ({"E": 0}, "expected a JSON list of [move, node] pairs"),
+        ([["E", 0]] * 3, "slot 4: the actions end here, but the UAV is at [3, 5]"),
+    ],
+)
 def test_simulate_refuses_bad_actions_with_exit_2(capsys, tmp_path, pairs, message):
     code, out, err = run(capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, pairs))
     assert code == 2
@@ -90,11 +108,12 @@ def test_simulate_refuses_bad_actions_with_exit_2(capsys, tmp_path, pairs, messa
 
 
 def test_unknown_scenario_is_one_line_and_exit_2(capsys, tmp_path):
-    code, _, err = run(capsys, "simulate", "nowhere.yaml", "--actions",
-                       actions_file(tmp_path, []))
+    code, _, err = run(capsys, "simulate", "nowhere.yaml", "--actions", actions_file(tmp_path, []))
     assert code == 2
-    assert err == ("planner: error: nowhere.yaml: not a preset name and no such file "
-                   "(`planner scenarios` lists the presets)\n")
+    assert err == (
+        "planner: error: nowhere.yaml: not a preset name and no such file "
+        "(`planner scenarios` lists the presets)\n"
+    )
 
 
 def test_missing_actions_file_is_one_line_and_exit_2(capsys, tmp_path):
@@ -104,15 +123,20 @@ def test_missing_actions_file_is_one_line_and_exit_2(capsys, tmp_path):
 
 
 def test_console_script_runs_in_a_fresh_process():
-    result = subprocess.run([sys.executable, "-m", "planner.cli", "scenarios", "paper-1-y5"],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "scenarios", "paper-1-y5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 0
     assert yaml.safe_load(result.stdout)["nodes"][0]["cell"] == [5, 5]
 
 
 def test_the_train_command_offers_exactly_the_training_presets():
-    from planner.presets import TRAINING_PRESETS
-    from planner.train_args import TRAINING_PRESET_NAMES
+    from planner.learning.presets import TRAINING_PRESETS
+    from planner.learning.train_args import TRAINING_PRESET_NAMES
+
     assert sorted(TRAINING_PRESET_NAMES) == sorted(TRAINING_PRESETS)
 
 
@@ -122,8 +146,9 @@ def test_solve_paper_2_proves_82_and_its_actions_simulate_to_82(capsys, tmp_path
     result = json.loads(out)
     assert (result["sum_aoi"], result["method"], result["optimal"]) == (82, "exact", True)
     assert set(result) == {"sum_aoi", "actions", "method", "optimal", "seconds"}
-    code, out, _ = run(capsys, "simulate", "paper-2", "--actions",
-                       actions_file(tmp_path, result["actions"]), "--json")
+    code, out, _ = run(
+        capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, result["actions"]), "--json"
+    )
     assert json.loads(out)["sum_aoi"] == 82
 
 
@@ -140,24 +165,34 @@ def test_beam_on_paper_2_finds_at_best_the_optimum(capsys):
 
 
 def test_eval_reports_the_policy_mean_spread_and_episodes(capsys):
-    code, out, _ = run(capsys, "eval", "paper-4-tau20", "--policy", "random", "--episodes", "50",
-                       "--seed", "3", "--json")
+    code, out, _ = run(
+        capsys, "eval", "paper-4-tau20", "--policy", "random", "--episodes", "50", "--seed", "3", "--json"
+    )
     assert code == 0
     result = json.loads(out)
     assert result["policy"] == "random" and result["episodes"] == 50
     assert result["sum_aoi_std"] > 0
     lo, hi = theorem1_bounds(3, 20, 50)
     assert lo <= result["sum_aoi_min"] <= result["sum_aoi_mean"] <= result["sum_aoi_max"] <= hi
-    again = json.loads(run(capsys, "eval", "paper-4-tau20", "--policy", "random", "--episodes",
-                           "50", "--seed", "3", "--json")[1])
+    again = json.loads(
+        run(
+            capsys, "eval", "paper-4-tau20", "--policy", "random", "--episodes", "50", "--seed", "3", "--json"
+        )[1]
+    )
     assert again == result  # seeded: the same episodes
 
 
 def test_eval_exact_is_the_optimum(capsys):
     code, out, _ = run(capsys, "eval", "paper-2", "--policy", "exact", "--json")
     assert code == 0
-    assert json.loads(out) == {"policy": "exact", "sum_aoi_mean": 82.0, "sum_aoi_std": 0.0,
-                               "episodes": 1, "sum_aoi_min": 82.0, "sum_aoi_max": 82.0}
+    assert json.loads(out) == {
+        "policy": "exact",
+        "sum_aoi_mean": 82.0,
+        "sum_aoi_std": 0.0,
+        "episodes": 1,
+        "sum_aoi_min": 82.0,
+        "sum_aoi_max": 82.0,
+    }
 
 
 def test_eval_unknown_policy_is_one_line_and_exit_2(capsys):

@@ -8,14 +8,25 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from torch import nn
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from torch import nn
 
-from planner.checkpoint import SHIPPED_DIR, CheckpointError, load_tensors, save_checkpoint
-from planner.dqn import (DQNConfig, DQNPolicy, Learner, NStepWindow, QNetwork, ReplayMemory,
-                         build_network, greedy_episode, make_dqn_policy, masked_argmin, td_target)
-from planner.policies import run_episode
+from planner.learning.checkpoint import SHIPPED_DIR, CheckpointError, load_tensors, save_checkpoint
+from planner.learning.dqn import (
+    DQNConfig,
+    DQNPolicy,
+    Learner,
+    NStepWindow,
+    QNetwork,
+    ReplayMemory,
+    build_network,
+    greedy_episode,
+    make_dqn_policy,
+    masked_argmin,
+    td_target,
+)
+from planner.policies.base import run_episode
 from twin.env import OBS_VERSION
 from twin.model import Model
 from twin.scenario import PRESETS
@@ -36,15 +47,15 @@ def one_hot(states: list[int], size: int) -> torch.Tensor:
 
 
 # Next states 0, 1, 2 (one-hot) and the Q of their four actions under each network.
-ONLINE = table_network([[0.5, 3.0, 1.0, 2.0],
-                        [4.0, 1.5, 0.25, 9.0],
-                        [1.0, 1.0, 1.0, 1.0]])
-TARGET = table_network([[8.0, 0.75, 6.0, 2.5],
-                        [0.5, 2.0, 7.0, 3.0],
-                        [5.0, 5.0, 5.0, 5.0]])
-NEXT_MASK = torch.tensor([[False, True, True, True],     # the online argmin 0 is masked
-                          [True, True, False, True],     # the online argmin 2 is masked
-                          [False, False, False, False]])  # terminal: no feasible action
+ONLINE = table_network([[0.5, 3.0, 1.0, 2.0], [4.0, 1.5, 0.25, 9.0], [1.0, 1.0, 1.0, 1.0]])
+TARGET = table_network([[8.0, 0.75, 6.0, 2.5], [0.5, 2.0, 7.0, 3.0], [5.0, 5.0, 5.0, 5.0]])
+NEXT_MASK = torch.tensor(
+    [
+        [False, True, True, True],  # the online argmin 0 is masked
+        [True, True, False, True],  # the online argmin 2 is masked
+        [False, False, False, False],
+    ]
+)  # terminal: no feasible action
 COSTS = torch.tensor([1.0, 2.0, 3.0])
 DONES = torch.tensor([0.0, 0.0, 1.0])
 
@@ -56,8 +67,9 @@ def test_double_dqn_target_values_the_online_feasible_argmin_with_the_target_net
 
 
 def test_plain_dqn_target_is_the_target_networks_feasible_min():
-    target = td_target(ONLINE, TARGET, COSTS, one_hot([0, 1, 2], 3), NEXT_MASK, DONES, gamma=1.0,
-                       double_dqn=False)
+    target = td_target(
+        ONLINE, TARGET, COSTS, one_hot([0, 1, 2], 3), NEXT_MASK, DONES, gamma=1.0, double_dqn=False
+    )
     # row 0: min of 0.75, 6.0, 2.5 (8.0 masked); row 1: min of 0.5, 2.0, 3.0 (7.0 masked)
     assert target.tolist() == [1.0 + 0.75, 2.0 + 0.5, 3.0]
 
@@ -74,9 +86,14 @@ def test_terminal_row_is_its_cost_whatever_the_next_state():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(1, 12).flatmap(lambda n: st.tuples(
-    st.lists(st.floats(-100, 100, width=32), min_size=n, max_size=n),
-    st.lists(st.booleans(), min_size=n, max_size=n).filter(any))))
+@given(
+    st.integers(1, 12).flatmap(
+        lambda n: st.tuples(
+            st.lists(st.floats(-100, 100, width=32), min_size=n, max_size=n),
+            st.lists(st.booleans(), min_size=n, max_size=n).filter(any),
+        )
+    )
+)
 def test_masked_argmin_is_the_least_feasible_q(row):
     q_values, feasible = row
     q = torch.tensor([q_values])
@@ -119,8 +136,15 @@ def test_greedy_actions_are_the_masked_argmin():
 
 def transitions(start: int, k: int, obs_size: int = 2, num_actions: int = 3):
     values = torch.arange(start, start + k, dtype=torch.float32)
-    return (values[:, None].repeat(1, obs_size), values.long(), values, values[:, None] + 0.5,
-            torch.ones((k, num_actions), dtype=torch.bool), torch.zeros(k), torch.ones(k))
+    return (
+        values[:, None].repeat(1, obs_size),
+        values.long(),
+        values,
+        values[:, None] + 0.5,
+        torch.ones((k, num_actions), dtype=torch.bool),
+        torch.zeros(k),
+        torch.ones(k),
+    )
 
 
 def test_replay_memory_overwrites_the_oldest_transitions_when_full():
@@ -146,6 +170,7 @@ def test_update_moves_q_towards_the_target():
     model, learner = learner_for("paper-1-y5", learning_rate=1e-2)
     obs, actions, costs, next_obs, mask, _, discounts = transitions(0, 4, obs_size=5, num_actions=10)
     learner.memory.add(obs, actions, costs, next_obs, mask, torch.ones(4), discounts)  # terminal
+
     def error() -> torch.Tensor:
         return nn.functional.mse_loss(learner.online(obs).gather(1, actions[:, None])[:, 0], costs)
 
@@ -164,10 +189,18 @@ def save_policy(tmp_path, name: str = "paper-2", seed: int = 0):
     network = build_network(model, config)
     sum_aoi, _ = greedy_episode(network, model)
     scenario = model.scenario
-    path = save_checkpoint(tmp_path / "dqn.pt", network.state_dict(), {
-        "scenario": scenario.name, "scenario_hash": scenario.content_hash(),
-        "config": config.to_json(), "num_actions": model.num_actions, "env_steps": 0,
-        "sum_aoi": sum_aoi})
+    path = save_checkpoint(
+        tmp_path / "dqn.pt",
+        network.state_dict(),
+        {
+            "scenario": scenario.name,
+            "scenario_hash": scenario.content_hash(),
+            "config": config.to_json(),
+            "num_actions": model.num_actions,
+            "env_steps": 0,
+            "sum_aoi": sum_aoi,
+        },
+    )
     return model, network, path, sum_aoi
 
 
@@ -232,9 +265,18 @@ def test_policy_spec_without_a_path_is_refused():
         make_dqn_policy("dqn:", PRESETS["paper-2"])
 
 
-@pytest.mark.parametrize("name, optimum", [
-    ("paper-1-y5", 14.0), ("paper-1-y6", 15.0), ("paper-1-y7", 18.0), ("paper-1-y8", 22.0),
-    ("paper-1-y9", 30.0), ("paper-1-y10", 31.0), ("paper-2", 82.0)])
+@pytest.mark.parametrize(
+    "name, optimum",
+    [
+        ("paper-1-y5", 14.0),
+        ("paper-1-y6", 15.0),
+        ("paper-1-y7", 18.0),
+        ("paper-1-y8", 22.0),
+        ("paper-1-y9", 30.0),
+        ("paper-1-y10", 31.0),
+        ("paper-2", 82.0),
+    ],
+)
 def test_shipped_model_plays_the_exact_optimum(name, optimum):
     policy = make_dqn_policy("dqn", PRESETS[name])
     assert run_episode(Model(PRESETS[name]), policy)[0] == optimum
@@ -247,8 +289,11 @@ def test_shipped_models_are_small_files():
 
 
 def test_scenario_without_a_shipped_model_is_refused_naming_the_shipped_ones():
-    with pytest.raises(CheckpointError, match="no shipped DQN model for scenario 'paper-5-k0' "
-                                              r"\(shipped: paper-1-y10, paper-1-y5, .*paper-2"):
+    with pytest.raises(
+        CheckpointError,
+        match="no shipped DQN model for scenario 'paper-5-k0' "
+        r"\(shipped: paper-1-y10, paper-1-y5, .*paper-2",
+    ):
         make_dqn_policy("dqn", PRESETS["paper-5-k0"])
 
 
@@ -259,17 +304,27 @@ def push_steps(window: NStepWindow, steps) -> tuple | None:
     for k, (costs, dones, explored) in enumerate(steps):
         assert emitted is None
         obs = torch.full((2, 1), float(k))
-        emitted = window.push(obs, torch.tensor([k, k]), torch.tensor(explored),
-                              torch.tensor(costs), obs + 1, mask, torch.tensor(dones))
+        emitted = window.push(
+            obs,
+            torch.tensor([k, k]),
+            torch.tensor(explored),
+            torch.tensor(costs),
+            obs + 1,
+            mask,
+            torch.tensor(dones),
+        )
     return emitted
 
 
 def test_n_step_window_sums_costs_until_the_episode_ends_and_bootstraps_after_n():
-    emitted = push_steps(NStepWindow(3, gamma=1.0, greedy_only=True), [
-        ([1.0, 10.0], [0.0, 0.0], [False, False]),
-        ([2.0, 20.0], [0.0, 1.0], [False, False]),  # env 1's episode ends here
-        ([4.0, 40.0], [0.0, 0.0], [False, False]),
-    ])
+    emitted = push_steps(
+        NStepWindow(3, gamma=1.0, greedy_only=True),
+        [
+            ([1.0, 10.0], [0.0, 0.0], [False, False]),
+            ([2.0, 20.0], [0.0, 1.0], [False, False]),  # env 1's episode ends here
+            ([4.0, 40.0], [0.0, 0.0], [False, False]),
+        ],
+    )
     obs, actions, costs, next_obs, _, dones, discounts = emitted
     assert obs[:, 0].tolist() == [0.0, 0.0]
     assert actions.tolist() == [0, 0]
@@ -280,11 +335,14 @@ def test_n_step_window_sums_costs_until_the_episode_ends_and_bootstraps_after_n(
 
 
 def test_n_step_window_stops_before_a_later_exploring_action():
-    emitted = push_steps(NStepWindow(3, gamma=0.5, greedy_only=True), [
-        ([4.0, 4.0], [0.0, 0.0], [True, False]),  # the first action may explore: it is Q's a
-        ([8.0, 8.0], [0.0, 0.0], [False, True]),  # env 1 explores: its sum stops before
-        ([16.0, 16.0], [0.0, 0.0], [False, False]),
-    ])
+    emitted = push_steps(
+        NStepWindow(3, gamma=0.5, greedy_only=True),
+        [
+            ([4.0, 4.0], [0.0, 0.0], [True, False]),  # the first action may explore: it is Q's a
+            ([8.0, 8.0], [0.0, 0.0], [False, True]),  # env 1 explores: its sum stops before
+            ([16.0, 16.0], [0.0, 0.0], [False, False]),
+        ],
+    )
     _, _, costs, next_obs, _, dones, discounts = emitted
     assert costs.tolist() == [4.0 + 0.5 * 8.0 + 0.25 * 16.0, 4.0]
     assert next_obs[:, 0].tolist() == [3.0, 1.0]
@@ -293,8 +351,11 @@ def test_n_step_window_stops_before_a_later_exploring_action():
 
 
 def test_n_step_window_sums_exploring_actions_unless_greedy_only():
-    emitted = push_steps(NStepWindow(2, gamma=1.0, greedy_only=False), [
-        ([4.0, 4.0], [0.0, 0.0], [False, False]),
-        ([8.0, 8.0], [0.0, 0.0], [True, True]),
-    ])
+    emitted = push_steps(
+        NStepWindow(2, gamma=1.0, greedy_only=False),
+        [
+            ([4.0, 4.0], [0.0, 0.0], [False, False]),
+            ([8.0, 8.0], [0.0, 0.0], [True, True]),
+        ],
+    )
     assert emitted[2].tolist() == [12.0, 12.0]

@@ -13,14 +13,21 @@ from twin.env import OBS_VERSION, AoIEnv, encode_observation
 from twin.model import InfeasibleAction, Model, State
 from twin.scenario import PRESETS, load_scenario
 
-KNOWN_OPTIMA = {"paper-1-y5": 14, "paper-1-y6": 15, "paper-1-y7": 18, "paper-1-y8": 22,
-                "paper-1-y9": 30, "paper-1-y10": 31, "paper-2": 82}
+KNOWN_OPTIMA = {
+    "paper-1-y5": 14,
+    "paper-1-y6": 15,
+    "paper-1-y7": 18,
+    "paper-1-y8": 22,
+    "paper-1-y9": 30,
+    "paper-1-y10": 31,
+    "paper-2": 82,
+}
 
 
 def optimal_actions(model: Model) -> list[int]:
     """An optimal action sequence up to arrival, by exhaustive dynamic programming over Model.step."""
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache
     def best(state: State) -> tuple[float, tuple[int, ...]]:
         if model.arrived(state):
             return model.tail_cost(state), ()
@@ -60,6 +67,7 @@ def reset_to(env: AoIEnv, slot, cell, aoi, battery):
 
 
 # --- Gymnasium API ------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", ["paper-2", "paper-1-y5", "paper-5-k4"])
 def test_check_env_passes_without_a_warning(name):
@@ -107,6 +115,7 @@ def test_unknown_render_mode_is_refused_in_one_line():
 
 # --- spaces and encoding --------------------------------------------------------------------------
 
+
 def test_action_space_has_five_moves_times_nobody_or_a_node():
     assert AoIEnv("paper-2").action_space.n == 15
     assert AoIEnv("paper-5-k0").action_space.n == 20
@@ -150,6 +159,7 @@ def test_render_ansi_draws_the_grid_and_the_state():
 
 
 # --- masks on hand-picked states ------------------------------------------------------------------
+
 
 def test_mask_at_start_of_paper_2_has_every_move_and_no_affordable_node():
     _, info = AoIEnv("paper-2").reset()
@@ -225,11 +235,15 @@ def test_returned_masks_are_fresh_writable_arrays():
 
 # --- infeasible actions ---------------------------------------------------------------------------
 
+
 def test_scheduling_an_unaffordable_node_raises_and_says_why():
     env = AoIEnv("paper-2")
     env.reset()
-    with pytest.raises(InfeasibleAction, match=r"^slot 1: node 1 needs 30 quanta to send from the "
-                                               r"UAV's cell \[0, 5\] but has 5$"):
+    with pytest.raises(
+        InfeasibleAction,
+        match=r"^slot 1: node 1 needs 30 quanta to send from the "
+        r"UAV's cell \[0, 5\] but has 5$",
+    ):
         env.step(env.model.encode_action("E", 1))
 
 
@@ -283,8 +297,11 @@ def test_action_space_sample_only_draws_feasible_actions():
 def test_reset_refuses_an_invalid_state_in_one_line():
     env = AoIEnv("paper-2")
     state = State(slot=10, cell=(0, 0), aoi=(1, 1), battery=(5, 5))
-    with pytest.raises(ValueError, match=r"^reset state .*: the final cell is out of reach in the "
-                                         r"slots left \(negative slack\)$"):
+    with pytest.raises(
+        ValueError,
+        match=r"^reset state .*: the final cell is out of reach in the "
+        r"slots left \(negative slack\)$",
+    ):
         env.reset(options={"state": state})
     with pytest.raises(ValueError, match=r"each battery must be in 0\.\.e_max = \[5, 5\]$"):
         env.reset(options={"state": State(slot=1, cell=(0, 5), aoi=(1, 1), battery=(6, 5))})
@@ -293,6 +310,7 @@ def test_reset_refuses_an_invalid_state_in_one_line():
 
 
 # --- rewards and episode end ----------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", sorted(KNOWN_OPTIMA))
 def test_return_of_an_optimal_episode_is_minus_the_known_optimum(name):

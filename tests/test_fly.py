@@ -15,9 +15,12 @@ from mission.relay import LossyRelay
 from twin.vehicle import EmbeddedVehicle
 
 SPEEDUP = "100"
-# paper-2's optimum (MODEL.md): north to y = 8, east along it, south at x = 8, east to L_f.
-OPTIMAL_ROUTE = ([[0, 5], [0, 6], [0, 7], [0, 8]] + [[x, 8] for x in range(1, 9)]
-                 + [[8, 7], [8, 6], [8, 5], [9, 5], [10, 5]])
+# paper-2's optimum (docs/model.md): north to y = 8, east along it, south at x = 8, east to L_f.
+OPTIMAL_ROUTE = (
+    [[0, 5], [0, 6], [0, 7], [0, 8]]
+    + [[x, 8] for x in range(1, 9)]
+    + [[8, 7], [8, 6], [8, 5], [9, 5], [10, 5]]
+)
 PLANNER = [sys.executable, "-m", "planner.cli"]
 
 
@@ -28,9 +31,13 @@ def default_sigint() -> None:
 
 def start_sitl(listen: str, *extra: str, speedup: str = SPEEDUP) -> tuple[subprocess.Popen, str]:
     """`planner sitl` in its own process; returns it and the URL it reports."""
-    proc = subprocess.Popen(PLANNER + ["sitl", "paper-2", "--listen", listen, "--speedup", speedup,
-                                       *extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, preexec_fn=default_sigint)
+    proc = subprocess.Popen(
+        PLANNER + ["sitl", "paper-2", "--listen", listen, "--speedup", speedup, *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=default_sigint,
+    )
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
@@ -52,15 +59,22 @@ def stop(proc: subprocess.Popen) -> None:
 
 
 def fly(*args: str, timeout: float = 180, speedup: str = SPEEDUP) -> subprocess.CompletedProcess:
-    return subprocess.run(PLANNER + ["fly", "paper-2", "--twin", "--policy", "exact", "--speedup",
-                                     speedup, *args], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        PLANNER + ["fly", "paper-2", "--twin", "--policy", "exact", "--speedup", speedup, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_the_main_job_flies_the_shipped_dqn_on_the_embedded_vehicle():
     """`planner fly --twin` as the README runs it: no policy named, the shipped paper-2 model."""
-    result = subprocess.run(PLANNER + ["fly", "--twin", "--speedup", SPEEDUP, "--json"],
-                            capture_output=True, text=True, timeout=180)
+    result = subprocess.run(
+        PLANNER + ["fly", "--twin", "--speedup", SPEEDUP, "--json"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["policy"] == "dqn"
@@ -125,8 +139,7 @@ def test_flight_through_a_relay_losing_20_percent_each_way_completes_with_the_sa
     proc, url = start_sitl("udp:127.0.0.1:0", speedup=LOSSY_SPEEDUP)
     try:
         with LossyRelay(int(url.rsplit(":", 1)[1]), loss=0.2, seed=7) as relay:
-            result = fly("--connect", f"udpout:127.0.0.1:{relay.port}", "--json",
-                         speedup=LOSSY_SPEEDUP)
+            result = fly("--connect", f"udpout:127.0.0.1:{relay.port}", "--json", speedup=LOSSY_SPEEDUP)
             dropped = relay.dropped
     finally:
         stop(proc)
@@ -139,8 +152,14 @@ def test_mission_upload_through_a_lossy_relay_completes():
     proc, url = start_sitl("udp:127.0.0.1:0", speedup=LOSSY_SPEEDUP)
     try:
         with LossyRelay(int(url.rsplit(":", 1)[1]), loss=0.2, seed=11) as relay:
-            result = fly("--connect", f"udpout:127.0.0.1:{relay.port}", "--mode", "mission",
-                         "--json", speedup=LOSSY_SPEEDUP)
+            result = fly(
+                "--connect",
+                f"udpout:127.0.0.1:{relay.port}",
+                "--mode",
+                "mission",
+                "--json",
+                speedup=LOSSY_SPEEDUP,
+            )
     finally:
         stop(proc)
     assert result.returncode == 0, result.stderr
@@ -154,7 +173,8 @@ def test_no_vehicle_at_the_endpoint_is_a_clear_error_within_the_timeout():
     elapsed = time.monotonic() - started
     assert result.returncode == 1
     assert result.stderr.strip().splitlines()[-1] == (
-        f"planner: flight failed: no vehicle heartbeat at udpout:127.0.0.1:{port} within 2.0 s")
+        f"planner: flight failed: no vehicle heartbeat at udpout:127.0.0.1:{port} within 2.0 s"
+    )
     assert elapsed < 2 + 8  # the 2 s wait plus the interpreter's start-up
     assert "Traceback" not in result.stderr
 
@@ -193,12 +213,25 @@ def test_without_twin_the_planner_says_why_and_exits_2():
 
 def test_ctrl_c_during_a_flight_lands_the_vehicle():
     with EmbeddedVehicle("udp:127.0.0.1:0", speedup=20) as vehicle:
-        proc = subprocess.Popen(PLANNER + ["fly", "paper-2", "--twin", "--policy", "exact",
-                                           "--connect", f"udpout:127.0.0.1:{vehicle.port}",
-                                           "--speedup", "20"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                                preexec_fn=default_sigint)
+        proc = subprocess.Popen(
+            PLANNER
+            + [
+                "fly",
+                "paper-2",
+                "--twin",
+                "--policy",
+                "exact",
+                "--connect",
+                f"udpout:127.0.0.1:{vehicle.port}",
+                "--speedup",
+                "20",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=default_sigint,
+        )
         lines = []
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
@@ -214,11 +247,10 @@ def test_ctrl_c_during_a_flight_lands_the_vehicle():
         assert vehicle.snapshot().mode == "LAND"
 
 
-def test_a_recorded_flight_holds_the_twins_aoi_and_battery_every_schedule_and_ends_at_l_f(
-        udp_sitl, tmp_path):
+def test_a_recorded_flight_holds_the_twins_aoi_and_battery_every_schedule_and_ends_at_l_f(udp_sitl, tmp_path):
     from test_recorder import events, rows, scalars, verify
 
-    from planner.solver import solve_exact
+    from planner.search.solver import solve_exact
     from twin.model import Model
     from twin.scenario import load_scenario
 

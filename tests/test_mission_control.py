@@ -12,8 +12,17 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission.channel import use_mavlink2
-from mission.control import (ACM_MODES, HEARTBEAT_MAVLINK_VERSION, POSITION_ONLY_TYPE_MASK, Battery,
-                             CommandRefused, GroundLink, LinkError, Position, Telemetry)
+from mission.control import (
+    ACM_MODES,
+    HEARTBEAT_MAVLINK_VERSION,
+    POSITION_ONLY_TYPE_MASK,
+    Battery,
+    CommandRefused,
+    GroundLink,
+    LinkError,
+    Position,
+    Telemetry,
+)
 from mission.items import build_mission
 from mission.protocol import upload_mission
 
@@ -38,9 +47,14 @@ def eventually(condition, timeout_s=2.0):
 
 
 def copter_heartbeat(base_mode, custom_mode):
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                             base_mode, custom_mode, mavlink.MAV_STATE_STANDBY,
-                                             HEARTBEAT_MAVLINK_VERSION)
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR,
+        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        base_mode,
+        custom_mode,
+        mavlink.MAV_STATE_STANDBY,
+        HEARTBEAT_MAVLINK_VERSION,
+    )
 
 
 class FakeCopter:
@@ -52,8 +66,9 @@ class FakeCopter:
     """
 
     def __init__(self, *, results=None, drop_commands=0, system=1, component=1):
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=system,
-                                               source_component=component)
+        self.conn = mavutil.mavlink_connection(
+            "udpin:127.0.0.1:0", source_system=system, source_component=component
+        )
         use_mavlink2(self.conn)
         self.port = self.conn.port.getsockname()[1]
         self.results = dict(results or {})
@@ -211,7 +226,10 @@ def test_arm_refusal_surfaces_the_vehicle_statustext(connected):
         link.arm()
     assert str(error.value) == f"arm refused: MAV_RESULT_FAILED: {PREARM}"
     assert (error.value.command, error.value.result, error.value.statustext) == (
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_FAILED, (PREARM,))
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink.MAV_RESULT_FAILED,
+        (PREARM,),
+    )
     assert PREARM in link.telemetry().statustext
 
 
@@ -220,7 +238,11 @@ def test_arm_is_never_forced_and_shows_in_the_heartbeat(connected):
     link.arm()
     (arm,) = copter.of_type("COMMAND_LONG")
     assert (arm.command, arm.param1, arm.param2, arm.confirmation) == (
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0)
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        1.0,
+        0.0,
+        0,
+    )
     assert eventually(lambda: link.telemetry().armed)
 
 
@@ -230,7 +252,10 @@ def test_set_mode_uses_do_set_mode_and_waits_for_the_heartbeat(connected):
     assert link.telemetry().mode == "GUIDED"
     (command,) = copter.of_type("COMMAND_LONG")
     assert (command.command, command.param1, command.param2) == (
-        mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ACM_MODES["GUIDED"])
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        ACM_MODES["GUIDED"],
+    )
 
 
 def test_set_mode_falls_back_to_set_mode_when_do_set_mode_is_unsupported(connected):
@@ -239,7 +264,10 @@ def test_set_mode_falls_back_to_set_mode_when_do_set_mode_is_unsupported(connect
     assert link.telemetry().mode == "AUTO"
     (set_mode,) = copter.of_type("SET_MODE")
     assert (set_mode.target_system, set_mode.base_mode, set_mode.custom_mode) == (
-        1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ACM_MODES["AUTO"])
+        1,
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        ACM_MODES["AUTO"],
+    )
 
 
 def test_an_unknown_mode_is_a_value_error_naming_the_known_ones(connected):
@@ -269,7 +297,9 @@ def test_reposition_is_do_reposition_in_the_relative_frame(connected):
     link.reposition(-35.3587548, 149.1663302, 100.0, speed_m_s=5.0)
     (command,) = copter.of_type("COMMAND_INT")
     assert (command.command, command.frame) == (
-        mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        mavlink.MAV_CMD_DO_REPOSITION,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    )
     assert (command.x, command.y, command.z) == (-353587548, 1491663302, 100.0)
     assert (command.param1, command.param2) == (5.0, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
     assert math.isnan(command.param4)  # keep the yaw
@@ -284,10 +314,13 @@ def test_reposition_falls_back_to_a_position_target_and_remembers(connected, ref
     assert len(copter.of_type("COMMAND_INT")) == 1
     assert eventually(lambda: len(copter.of_type("SET_POSITION_TARGET_GLOBAL_INT")) == 2)
     targets = copter.of_type("SET_POSITION_TARGET_GLOBAL_INT")
-    assert [(t.lat_int, t.lon_int, t.alt) for t in targets] == [(-353587548, 1491663302, 100.0),
-                                                               (-353578535, 1491663301, 100.0)]
+    assert [(t.lat_int, t.lon_int, t.alt) for t in targets] == [
+        (-353587548, 1491663302, 100.0),
+        (-353578535, 1491663301, 100.0),
+    ]
     assert {(t.coordinate_frame, t.type_mask) for t in targets} == {
-        (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8)}
+        (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8)
+    }
     assert POSITION_ONLY_TYPE_MASK == 3576
     assert link.reposition_by_target
 
@@ -322,7 +355,10 @@ def test_request_message_interval_is_in_microseconds(connected):
     link.request_message_interval(mavlink.MAVLINK_MSG_ID_SYS_STATUS, 0.0)
     first, second = copter.of_type("COMMAND_LONG")
     assert (first.command, first.param1, first.param2) == (
-        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33.0, 250000.0)
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        33.0,
+        250000.0,
+    )
     assert (second.param1, second.param2) == (1.0, -1.0)
 
 
@@ -341,9 +377,19 @@ def test_land_falls_back_to_mode_land(connected):
 
 def test_telemetry_keeps_the_latest_of_each_report(connected):
     copter, link = connected()
-    copter.send(mavlink.MAVLink_global_position_int_message(
-        time_boot_ms=1000, lat=-353587548, lon=1491663302, alt=684000, relative_alt=100000, vx=0, vy=0, vz=0,
-        hdg=35300))
+    copter.send(
+        mavlink.MAVLink_global_position_int_message(
+            time_boot_ms=1000,
+            lat=-353587548,
+            lon=1491663302,
+            alt=684000,
+            relative_alt=100000,
+            vx=0,
+            vy=0,
+            vz=0,
+            hdg=35300,
+        )
+    )
     copter.send(mavlink.MAVLink_sys_status_message(0, 0, 0, 0, 12600, -1, 87, 0, 0, 0, 0, 0, 0))
     copter.send(mavlink.MAVLink_mission_current_message(4))
     copter.send(mavlink.MAVLink_mission_item_reached_message(2))
@@ -351,10 +397,20 @@ def test_telemetry_keeps_the_latest_of_each_report(connected):
     copter.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, b"Reached command #4"))
     assert eventually(lambda: link.telemetry().statustext == ("Reached command #4",))
     assert link.telemetry() == Telemetry(
-        position=Position(lat_deg=-35.3587548, lon_deg=149.1663302, alt_amsl_m=684.0, relative_alt_m=100.0,
-                          heading_deg=353.0),
-        mode="STABILIZE", armed=False, battery=Battery(voltage_v=12.6, remaining_pct=87), mission_current=4,
-        reached=(2, 4), statustext=("Reached command #4",))
+        position=Position(
+            lat_deg=-35.3587548,
+            lon_deg=149.1663302,
+            alt_amsl_m=684.0,
+            relative_alt_m=100.0,
+            heading_deg=353.0,
+        ),
+        mode="STABILIZE",
+        armed=False,
+        battery=Battery(voltage_v=12.6, remaining_pct=87),
+        mission_current=4,
+        reached=(2, 4),
+        statustext=("Reached command #4",),
+    )
 
 
 def test_battery_status_unknowns_are_none(connected):
@@ -373,6 +429,7 @@ def test_messages_from_another_system_are_not_telemetry(connected):
 
 def test_wait_for_returns_the_next_matching_message(connected):
     copter, link = connected()
+
     def reach():
         for seq in (2, 3):
             copter.send(mavlink.MAVLink_mission_item_reached_message(seq))
@@ -421,6 +478,7 @@ def test_mission_upload_runs_over_the_ground_link_to_mavsdk():
             upload_mission(link, items, link.target_system, link.target_component)
         assert arrived.wait(5.0)
         assert [(i.seq, i.command, i.x, i.y, i.param1, i.param2) for i in incoming[0].mission_items] == [
-            (i.seq, i.command, i.x, i.y, i.param1, i.param2) for i in items]
+            (i.seq, i.command, i.x, i.y, i.param1, i.param2) for i in items
+        ]
     finally:
         sdk.destroy()

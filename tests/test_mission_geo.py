@@ -7,8 +7,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mission.geo import (CMAC, GeoOrigin, cell_to_enu, cell_to_geodetic, from_e7, geodetic_to_cell,
-                         geodetic_to_enu, to_e7)
+from mission.geo import (
+    CMAC,
+    GeoOrigin,
+    cell_to_enu,
+    cell_to_geodetic,
+    from_e7,
+    geodetic_to_cell,
+    geodetic_to_enu,
+    to_e7,
+)
 
 GRID = [(i, j) for i in range(11) for j in range(11)]
 # Half a 1e-7 degree step at CMAC, on the WGS84 ellipsoid: the most rounding to 1e7 can move a point.
@@ -45,8 +53,9 @@ def test_cell_origin_is_the_origin():
 def test_cell_centre_is_c_i_east_and_c_j_north():
     assert cell_to_enu((3, 7), 100.0) == (300.0, 700.0)
     lat_deg, lon_deg = cell_to_geodetic((3, 7), 100.0, CMAC)
-    east_m, north_m, _ = pymap3d.geodetic2enu(lat_deg, lon_deg, CMAC.alt_amsl_m, CMAC.lat_deg,
-                                              CMAC.lon_deg, CMAC.alt_amsl_m)
+    east_m, north_m, _ = pymap3d.geodetic2enu(
+        lat_deg, lon_deg, CMAC.alt_amsl_m, CMAC.lat_deg, CMAC.lon_deg, CMAC.alt_amsl_m
+    )
     assert (east_m, north_m) == pytest.approx((300.0, 700.0), abs=1e-3)
 
 

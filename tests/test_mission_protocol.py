@@ -51,11 +51,21 @@ class FakeVehicle:
     Out-of-order items get MISSION_ACK INVALID_SEQUENCE and the transfer goes on, as on ArduPilot.
     """
 
-    def __init__(self, *, request_type="MISSION_REQUEST_INT", rerequest_after_s=0.05, ask_twice=None,
-                 refuse_seq=None, give_up_after=None, deaf=False, lost_acks=0,
-                 mission=()):
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=VEHICLE[0],
-                                               source_component=VEHICLE[1])
+    def __init__(
+        self,
+        *,
+        request_type="MISSION_REQUEST_INT",
+        rerequest_after_s=0.05,
+        ask_twice=None,
+        refuse_seq=None,
+        give_up_after=None,
+        deaf=False,
+        lost_acks=0,
+        mission=(),
+    ):
+        self.conn = mavutil.mavlink_connection(
+            "udpin:127.0.0.1:0", source_system=VEHICLE[0], source_component=VEHICLE[1]
+        )
         use_mavlink2(self.conn)
         self.port = self.conn.port.getsockname()[1]
         self.request_type = request_type
@@ -264,8 +274,9 @@ def test_upload_gives_up_after_as_many_restarts_as_retries(vehicle_factory, link
     vehicle = vehicle_factory(lost_acks=100)
     expected = "^mission upload failed: no MISSION_ACK from the vehicle after 2 restarts$"
     with pytest.raises(MissionError, match=expected):
-        upload_mission(link_to(vehicle.port), mission_of(2), *VEHICLE, ack_timeout_s=0.05, item_timeout_s=0.05,
-                       retries=2)
+        upload_mission(
+            link_to(vehicle.port), mission_of(2), *VEHICLE, ack_timeout_s=0.05, item_timeout_s=0.05, retries=2
+        )
     assert vehicle.received.count("MISSION_COUNT") == 3
 
 
@@ -309,7 +320,9 @@ def test_clear_empties_the_mission(vehicle_factory, link_to):
     assert vehicle.mission == []
 
 
-def test_100_items_go_up_and_down_intact_when_20_percent_of_packets_are_lost_each_way(vehicle_factory, link_to):
+def test_100_items_go_up_and_down_intact_when_20_percent_of_packets_are_lost_each_way(
+    vehicle_factory, link_to
+):
     items = mission_of(49)
     assert len(items) == 100
     vehicle = vehicle_factory(rerequest_after_s=LOSSY_TIMEOUT_S)
@@ -343,9 +356,23 @@ class MavsdkVehicle:
         self.server.subscribe_incoming_mission(self._on_incoming)
 
     def _on_incoming(self, result, plan, _user_data):
-        items = [MissionItem(seq=i.seq, frame=i.frame, command=i.command, current=i.current,
-                             autocontinue=i.autocontinue, param1=i.param1, param2=i.param2, param3=i.param3,
-                             param4=i.param4, x=i.x, y=i.y, z=i.z) for i in plan.mission_items]
+        items = [
+            MissionItem(
+                seq=i.seq,
+                frame=i.frame,
+                command=i.command,
+                current=i.current,
+                autocontinue=i.autocontinue,
+                param1=i.param1,
+                param2=i.param2,
+                param3=i.param3,
+                param4=i.param4,
+                x=i.x,
+                y=i.y,
+                z=i.z,
+            )
+            for i in plan.mission_items
+        ]
         self.incoming.append((result, items))
         self.arrived.set()
 

@@ -1,4 +1,4 @@
-"""Every rule of MODEL.md, pinned with exact values."""
+"""Every rule of docs/model.md, pinned with exact values."""
 
 import math
 
@@ -7,8 +7,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from twin.model import (IDLE, MOVES, InfeasibleAction, Model, State, energy_quanta,
-                        theorem1_bounds, transmit_energy_j)
+from twin.model import (
+    IDLE,
+    MOVES,
+    InfeasibleAction,
+    Model,
+    State,
+    energy_quanta,
+    theorem1_bounds,
+    transmit_energy_j,
+)
 from twin.scenario import PRESETS, Scenario, load_scenario, scenario_from_dict
 
 
@@ -17,13 +25,21 @@ def paper_model(name="paper-2") -> Model:
 
 
 def small_scenario(**overrides) -> Scenario:
-    data = {"grid_size": 3, "cell_size_m": 100, "height_m": 100, "start": [0, 1], "final": [2, 1],
-            "tau": 4, "nodes": [{"cell": [1, 2], "battery_quanta": 3}]}
+    data = {
+        "grid_size": 3,
+        "cell_size_m": 100,
+        "height_m": 100,
+        "start": [0, 1],
+        "final": [2, 1],
+        "tau": 4,
+        "nodes": [{"cell": [1, 2], "battery_quanta": 3}],
+    }
     data.update(overrides)
     return scenario_from_dict(data)
 
 
 # --- energy, eqs. (1), (3), (4) ------------------------------------------------------------------
+
 
 def test_calibration_26_quanta_from_node_5_10_to_uav_at_5_5():
     model = paper_model("paper-3-e1")  # node 1 at (5, 10)
@@ -67,11 +83,17 @@ def test_quantum_size_scales_the_quanta():
 
 # --- geometry, eq. (2) and the boundary rule -------------------------------------------------------
 
+
 def test_moves_follow_eq_2():
     model = paper_model()
     c = model.cell_index((3, 4))
-    assert [model.cell_of(model.next_cell[c, v]) for v in range(5)] == \
-        [(3, 5), (3, 3), (4, 4), (2, 4), (3, 4)]
+    assert [model.cell_of(model.next_cell[c, v]) for v in range(5)] == [
+        (3, 5),
+        (3, 3),
+        (4, 4),
+        (2, 4),
+        (3, 4),
+    ]
 
 
 def test_a_move_off_the_grid_leaves_the_uav_where_it_is():
@@ -83,6 +105,7 @@ def test_a_move_off_the_grid_leaves_the_uav_where_it_is():
 
 
 # --- time: slack and feasible moves ------------------------------------------------------------------
+
 
 def test_slack_at_start_of_paper_2_is_six_spare_slots():
     model = paper_model("paper-2")
@@ -120,6 +143,7 @@ def test_infeasible_move_is_rejected_with_the_reason():
 
 # --- scheduling feasibility and eq. (5) -------------------------------------------------------------
 
+
 def test_scheduling_needs_the_battery_to_cover_the_quanta_at_the_uavs_cell():
     model = paper_model("paper-2")  # e_max = 5; node 1 at (2, 10)
     state = model.initial_state()  # UAV at (0, 5): e_T = 1 + 4 + 25 = 30 > 5
@@ -148,6 +172,7 @@ def test_batteries_are_never_recharged():
 
 # --- AoI and cost, eqs. (6), (7) --------------------------------------------------------------------
 
+
 def test_aoi_resets_to_one_on_update_and_ages_otherwise():
     model = paper_model("paper-2")
     state = State(slot=4, cell=(2, 8), aoi=(4, 7), battery=(5, 5))
@@ -170,12 +195,12 @@ def test_slot_cost_is_the_weighted_aoi_before_the_update():
 
 
 def test_initial_aoi_is_configurable():
-    scenario = small_scenario(initial_aoi=3, nodes=[{"cell": [1, 2], "battery_quanta": 3,
-                                                     "aoi_max": 5}])
+    scenario = small_scenario(initial_aoi=3, nodes=[{"cell": [1, 2], "battery_quanta": 3, "aoi_max": 5}])
     assert Model(scenario).initial_state().aoi == (3,)
 
 
 # --- arrival ends data collection -------------------------------------------------------------------
+
 
 def test_arrival_allows_only_staying_and_scheduling_nobody():
     model = paper_model("paper-2")
@@ -219,6 +244,7 @@ def test_tail_cost_equals_the_remaining_slots_charged_one_by_one():
 
 # --- Theorem 1, corrected ---------------------------------------------------------------------------
 
+
 def test_theorem_1_min_for_one_node_is_updating_every_slot():
     assert theorem1_bounds(1, 10, 50) == (10.0, 55.0)
 
@@ -236,9 +262,17 @@ def test_theorem_1_max_caps_at_aoi_max():
 
 def test_theorem_1_min_is_reached_when_nothing_binds():
     # Plenty of battery, and the UAV waits at the start until the last two slots take it to L_f.
-    scenario = scenario_from_dict({
-        "grid_size": 3, "cell_size_m": 100, "height_m": 100, "start": [0, 0], "final": [2, 0],
-        "tau": 7, "nodes": [{"cell": [0, 0], "battery_quanta": 100}] * 3})
+    scenario = scenario_from_dict(
+        {
+            "grid_size": 3,
+            "cell_size_m": 100,
+            "height_m": 100,
+            "start": [0, 0],
+            "final": [2, 0],
+            "tau": 7,
+            "nodes": [{"cell": [0, 0], "battery_quanta": 100}] * 3,
+        }
+    )
     model = Model(scenario)
     moves = ["I"] * 5 + ["E", "E"]
     state, states = model.initial_state(), [model.initial_state()]
@@ -256,11 +290,24 @@ def test_any_feasible_action_sequence_lies_between_the_theorem_1_bounds(data):
     m = data.draw(st.integers(1, 3))
     tau = data.draw(st.integers(2, 12))
     battery = data.draw(st.integers(0, 30))
-    scenario = scenario_from_dict({
-        "grid_size": 5, "cell_size_m": 100, "height_m": 100, "start": [0, 2], "final": [4, 2],
-        "tau": max(tau, 4),
-        "nodes": [{"cell": [data.draw(st.integers(0, 4)), data.draw(st.integers(0, 4))],
-                   "battery_quanta": battery, "aoi_max": 50} for _ in range(m)]})
+    scenario = scenario_from_dict(
+        {
+            "grid_size": 5,
+            "cell_size_m": 100,
+            "height_m": 100,
+            "start": [0, 2],
+            "final": [4, 2],
+            "tau": max(tau, 4),
+            "nodes": [
+                {
+                    "cell": [data.draw(st.integers(0, 4)), data.draw(st.integers(0, 4))],
+                    "battery_quanta": battery,
+                    "aoi_max": 50,
+                }
+                for _ in range(m)
+            ],
+        }
+    )
     model = Model(scenario)
     state, states = model.initial_state(), [model.initial_state()]
     while not model.done(state):
@@ -272,6 +319,7 @@ def test_any_feasible_action_sequence_lies_between_the_theorem_1_bounds(data):
 
 
 # --- action encoding --------------------------------------------------------------------------------
+
 
 def test_action_encoding_round_trips():
     model = paper_model("paper-4-tau10")

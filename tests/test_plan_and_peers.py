@@ -1,19 +1,20 @@
-"""`planner plan` files read back intact; MAVSDK, an independent MAVLink implementation, reads what the planner uploaded to `planner sitl`."""
+"""`planner plan` files read back intact; MAVSDK, an independent MAVLink implementation, reads what
+the planner uploaded to `planner sitl`."""
 
 import socket
 import subprocess
 import sys
 
 import pytest
+from test_fly import start_sitl, stop
 
 from mission.control import GroundLink
 from mission.geo import cell_to_geodetic, to_e7
 from mission.protocol import upload_mission
 from mission.wpl import read_wpl
-from planner.baselines import make_policy
-from planner.fly import grid_origin, plan_mission
-from planner.policies import run_episode
-from test_fly import start_sitl, stop
+from planner.flight.plan import grid_origin, plan_mission
+from planner.policies.base import run_episode
+from planner.policies.baselines import make_policy
 from twin.model import Model
 from twin.scenario import load_scenario
 
@@ -31,8 +32,12 @@ def paper_2_mission():
 
 def test_planner_plan_writes_a_qgc_wpl_file_that_reads_back_to_the_planned_items(tmp_path):
     out = tmp_path / "paper-2.waypoints"
-    result = subprocess.run([sys.executable, "-m", "planner.cli", "plan", "paper-2", "--policy",
-                             "exact", "--out", str(out)], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "plan", "paper-2", "--policy", "exact", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == f"{out}: 21 mission items, 16 slots, policy exact, planned G = 82"
     assert out.read_text().splitlines()[0] == "QGC WPL 110"
@@ -70,10 +75,10 @@ def test_mavsdk_reads_mode_mission_and_position_from_planner_sitl_after_the_plan
             downloaded = MissionRaw(system).download_mission()
             # seq 0 is the vehicle's own home, as on ArduPilot; the rest as the planner sent them
             assert len(downloaded) == len(mission.items)
-            assert [(d.seq, d.command, d.x, d.y) for d in downloaded[1:]] == \
-                [(i.seq, i.command, i.x, i.y) for i in mission.items[1:]]
-            assert [(d.param1, d.param2) for d in downloaded if d.command == 217] == \
-                [(1.0, 6.0), (2.0, 12.0)]
+            assert [(d.seq, d.command, d.x, d.y) for d in downloaded[1:]] == [
+                (i.seq, i.command, i.x, i.y) for i in mission.items[1:]
+            ]
+            assert [(d.param1, d.param2) for d in downloaded if d.command == 217] == [(1.0, 6.0), (2.0, 12.0)]
             home = (to_e7(-35.363261), to_e7(149.165230))
             assert wait_for(lambda: position_e7(telemetry), home) == home
         finally:

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
-from planner.recorder import Recorder, RecorderError, record_trace
+from planner.recording.recorder import Recorder, RecorderError, record_trace
 from twin.model import Model
 from twin.scenario import load_scenario
 
@@ -22,7 +22,7 @@ RERUN = Path(sys.executable).with_name("rerun")
 def optimal_actions(model: Model) -> list[int]:
     """An optimal schedule by exhaustive dynamic programming over the twin's reachable states."""
 
-    @functools.lru_cache(maxsize=None)
+    @functools.cache
     def best(state):
         if model.done(state):
             return 0.0, ()
@@ -65,8 +65,9 @@ def events(path: Path) -> list[tuple[int, str]]:
 
 
 def verify(path: Path) -> None:
-    result = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True,
-                            text=True, timeout=60)
+    result = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr
 
 
@@ -99,8 +100,7 @@ def test_aoi_series_equal_the_twin_per_slot(paper2, paper2_rrd):
 def test_battery_series_equal_the_twin_per_slot(paper2, paper2_rrd):
     model, _, states, _ = paper2
     for m in range(1, model.num_nodes + 1):
-        assert scalars(paper2_rrd, f"battery/node_{m}") == [(s.slot, s.battery[m - 1])
-                                                             for s in states]
+        assert scalars(paper2_rrd, f"battery/node_{m}") == [(s.slot, s.battery[m - 1]) for s in states]
 
 
 def test_every_scheduled_update_is_an_event(paper2, paper2_rrd):
@@ -117,7 +117,7 @@ def test_every_scheduled_update_is_an_event(paper2, paper2_rrd):
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(picks=st.lists(st.integers(min_value=0, max_value=10 ** 6), min_size=16, max_size=16))
+@given(picks=st.lists(st.integers(min_value=0, max_value=10**6), min_size=16, max_size=16))
 def test_any_feasible_schedule_records_the_twin_values(picks, tmp_path):
     model = Model(load_scenario("paper-2"))
     state, actions = model.initial_state(), []
@@ -148,7 +148,8 @@ def test_trajectory_ends_at_the_final_cell_centre(paper2_rrd):
 def test_uav_position_is_the_twin_cell_centre_at_height(paper2, paper2_rrd):
     _, _, states, _ = paper2
     assert rows(paper2_rrd, "world/uav", "Points3D:positions") == [
-        (s.slot, [[100.0 * s.cell[0], 100.0 * s.cell[1], 100.0]]) for s in states]
+        (s.slot, [[100.0 * s.cell[0], 100.0 * s.cell[1], 100.0]]) for s in states
+    ]
 
 
 def test_cost_series_are_slot_costs_and_running_sum_aoi(paper2, paper2_rrd):
@@ -165,8 +166,7 @@ def test_slack_series_is_the_twin_slack(paper2, paper2_rrd):
 
 def test_schedule_links_the_uav_to_the_scheduled_node(paper2, paper2_rrd):
     model, actions, states, _ = paper2
-    linked = [(slot, strips) for slot, strips in rows(paper2_rrd, "world/schedule",
-                                                      "LineStrips3D:strips")]
+    linked = [(slot, strips) for slot, strips in rows(paper2_rrd, "world/schedule", "LineStrips3D:strips")]
     expected = []
     for state, action in zip(states, actions):
         _, node = model.decode_action(action)
@@ -186,7 +186,9 @@ def test_schedule_link_is_cleared_after_the_update(paper2, paper2_rrd):
 
 def test_static_map_holds_the_labelled_nodes_and_the_cells(paper2_rrd):
     assert static_value(paper2_rrd, "world/nodes", "Points3D:positions") == [
-        [200.0, 1000.0, 0.0], [800.0, 1000.0, 0.0]]
+        [200.0, 1000.0, 0.0],
+        [800.0, 1000.0, 0.0],
+    ]
     assert static_value(paper2_rrd, "world/nodes", "Points3D:labels") == ["node 1", "node 2"]
     assert static_value(paper2_rrd, "world/start", "Boxes3D:centers") == [[0.0, 500.0, 0.0]]
     assert static_value(paper2_rrd, "world/final", "Boxes3D:centers") == [[1000.0, 500.0, 0.0]]
@@ -198,8 +200,7 @@ def test_static_map_holds_the_labelled_nodes_and_the_cells(paper2_rrd):
 def test_static_documents_hold_the_scenario_and_the_policy(paper2, paper2_rrd):
     model = paper2[0]
     assert static_value(paper2_rrd, "scenario", "TextDocument:text") == [model.scenario.to_yaml()]
-    assert static_value(paper2_rrd, "policy", "TextDocument:text") == [
-        "policy: exact\ncheckpoint: none.pt\n"]
+    assert static_value(paper2_rrd, "policy", "TextDocument:text") == ["policy: exact\ncheckpoint: none.pt\n"]
 
 
 def test_recording_has_a_default_blueprint(paper2_rrd):
@@ -219,16 +220,22 @@ def test_flight_recording_has_the_vehicle_position_battery_and_mission_time(tmp_
     with Recorder(model, path=path, policy="exact") as recorder:
         for n, action in enumerate(actions, start=1):
             nxt, cost = model.step(state, action)
-            recorder.log_slot(state, action, cost, cost * n, mission_time_s=20.0 * n,
-                              vehicle_enu_m=(0.5 * n, 500.0 + 10.0 * n, 99.5),
-                              vehicle_battery_pct=100.0 - n)
+            recorder.log_slot(
+                state,
+                action,
+                cost,
+                cost * n,
+                mission_time_s=20.0 * n,
+                vehicle_enu_m=(0.5 * n, 500.0 + 10.0 * n, 99.5),
+                vehicle_battery_pct=100.0 - n,
+            )
             state = nxt
     verify(path)
     assert rows(path, "world/vehicle", "Points3D:positions") == [
-        (n, [[0.5 * n, 500.0 + 10.0 * n, 99.5]]) for n in (1, 2, 3)]
+        (n, [[0.5 * n, 500.0 + 10.0 * n, 99.5]]) for n in (1, 2, 3)
+    ]
     assert scalars(path, "vehicle/battery_pct") == [(1, 99.0), (2, 98.0), (3, 97.0)]
-    times = [t.total_seconds() for t, _ in rows(path, "world/vehicle", "Points3D:positions",
-                                                "mission_time")]
+    times = [t.total_seconds() for t, _ in rows(path, "world/vehicle", "Points3D:positions", "mission_time")]
     assert times == [20.0, 40.0, 60.0]
 
 
@@ -252,8 +259,11 @@ def test_events_default_to_the_last_slot_and_mission_time(tmp_path):
         recorder.log_event("slot 1: MAV_CMD_COMPONENT_ARM_DISARM acked", level="DEBUG")
         recorder.log_event("slot 5: late slot", level="WARN", slot=5, mission_time_s=90.0)
     verify(path)
-    assert events(path) == [(0, "-- arming"), (1, "slot 1: MAV_CMD_COMPONENT_ARM_DISARM acked"),
-                            (5, "slot 5: late slot")]
+    assert events(path) == [
+        (0, "-- arming"),
+        (1, "slot 1: MAV_CMD_COMPONENT_ARM_DISARM acked"),
+        (5, "slot 5: late slot"),
+    ]
     levels = [level[0] for _, level in rows(path, "events", "TextLog:level")]
     assert levels == ["INFO", "DEBUG", "WARN"]
     times = [t.total_seconds() for t, _ in rows(path, "events", "TextLog:text", "mission_time")]
@@ -275,7 +285,8 @@ def test_arrival_before_tau_is_an_event_once(tmp_path):
     record_trace(path, model, states, actions, costs, policy="east")
     verify(path)
     assert [e for e in events(path) if "arrived" in e[1]] == [
-        (11, "slot 11: arrived at the final cell [10, 5]")]
+        (11, "slot 11: arrived at the final cell [10, 5]")
+    ]
 
 
 def test_training_recording_has_the_train_series_on_the_step_timeline(tmp_path):
@@ -289,8 +300,7 @@ def test_training_recording_has_the_train_series_on_the_step_timeline(tmp_path):
     assert scalars(path, "train/loss", "step") == [(100, 0.01), (200, 0.005), (300, 1.0 / 300)]
     assert scalars(path, "train/epsilon", "step") == [(100, 0.1), (200, 0.1), (300, 0.1)]
     assert scalars(path, "train/greedy_sum_aoi", "step") == [(300, 14.0)]
-    assert static_value(path, "policy", "TextDocument:text") == [
-        "policy: dqn\ncheckpoint: runs/a.pt\n"]
+    assert static_value(path, "policy", "TextDocument:text") == ["policy: dqn\ncheckpoint: runs/a.pt\n"]
 
 
 def test_two_recordings_in_one_process_do_not_mix(tmp_path):

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from planner.reproduce import FIGURE_TABLE, FIGURES, reproduce
-from planner.sweep import read_results
+from planner.experiments.reproduce import FIGURE_TABLE, FIGURES, reproduce
+from planner.experiments.sweep import read_results
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -67,8 +67,10 @@ def test_fig4_route_is_the_stored_policy_flown_in_the_twin(quick):
         assert "The route schedules no update." in text
 
 
-@pytest.mark.parametrize("name, axis, values", [
-    ("fig5a", "e_max", ["1", "1024"]), ("fig5b", "tau", ["10", "20"]), ("fig5c", "k", ["0", "4"])])
+@pytest.mark.parametrize(
+    "name, axis, values",
+    [("fig5a", "e_max", ["1", "1024"]), ("fig5b", "tau", ["10", "20"]), ("fig5c", "k", ["0", "4"])],
+)
 def test_fig5_tables_hold_the_sweep_g_of_every_policy(quick, name, axis, values):
     out, _ = quick
     stored = {r["scenario"]: r for r in read_results(out / "sweeps" / f"{name}-quick")}
@@ -96,8 +98,9 @@ def test_a_second_run_resumes_the_stored_sweeps(quick):
 
 
 def test_unknown_figure_is_refused_with_the_known_ones():
-    result = subprocess.run([sys.executable, "-m", "planner.cli", "reproduce", "--figure", "fig9"],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "reproduce", "--figure", "fig9"], capture_output=True, text=True
+    )
     assert result.returncode == 2
     assert "fig3" in result.stderr and "fig5c" in result.stderr
     assert "Traceback" not in result.stderr

@@ -13,25 +13,42 @@ def write(tmp_path, data, name="mine.yaml"):
 
 
 def valid():
-    return {"grid_size": 11, "cell_size_m": 100, "height_m": 100, "start": [0, 5],
-            "final": [10, 5], "tau": 16,
-            "nodes": [{"cell": [2, 10], "battery_quanta": 5}, {"cell": [8, 10], "battery_quanta": 5}]}
+    return {
+        "grid_size": 11,
+        "cell_size_m": 100,
+        "height_m": 100,
+        "start": [0, 5],
+        "final": [10, 5],
+        "tau": 16,
+        "nodes": [{"cell": [2, 10], "battery_quanta": 5}, {"cell": [8, 10], "battery_quanta": 5}],
+    }
 
 
 def test_every_paper_instance_has_a_preset():
-    expected = ([f"paper-1-y{y}" for y in range(5, 11)] + ["paper-2"]
-                + [f"paper-3-e{2 ** k}" for k in range(11)]
-                + [f"paper-4-tau{t}" for t in range(10, 101, 10)]
-                + [f"paper-5-k{k}" for k in range(5)])
+    expected = (
+        [f"paper-1-y{y}" for y in range(5, 11)]
+        + ["paper-2"]
+        + [f"paper-3-e{2**k}" for k in range(11)]
+        + [f"paper-4-tau{t}" for t in range(10, 101, 10)]
+        + [f"paper-5-k{k}" for k in range(5)]
+    )
     assert sorted(PRESETS) == sorted(expected)
 
 
 def test_preset_paper_2_matches_the_papers_table():
     s = load_scenario("paper-2")
-    assert (s.grid_size, s.cell_size_m, s.height_m, s.start, s.final, s.tau) == \
-        (11, 100.0, 100.0, (0, 5), (10, 5), 16)
-    assert [(n.cell, n.battery_quanta, n.aoi_max, n.weight) for n in s.nodes] == \
-        [((2, 10), 5, 50, 0.5), ((8, 10), 5, 50, 0.5)]
+    assert (s.grid_size, s.cell_size_m, s.height_m, s.start, s.final, s.tau) == (
+        11,
+        100.0,
+        100.0,
+        (0, 5),
+        (10, 5),
+        16,
+    )
+    assert [(n.cell, n.battery_quanta, n.aoi_max, n.weight) for n in s.nodes] == [
+        ((2, 10), 5, 50, 0.5),
+        ((8, 10), 5, 50, 0.5),
+    ]
 
 
 def test_preset_scenario_5_layouts_go_from_dense_to_sparse():
@@ -57,24 +74,29 @@ def test_weights_default_to_one_over_m(tmp_path):
     assert s.name == "mine"
 
 
-@pytest.mark.parametrize("mutate, field, expected", [
-    (lambda d: d["nodes"][1].update(cell=[11, 3]), "nodes[1].cell", "inside the 11 x 11 grid"),
-    (lambda d: d.update(tau=9), "tau", "at least 10 slots"),
-    (lambda d: d["nodes"][0].update(battery_quanta=-1), "nodes[0].battery_quanta",
-     "negative battery"),
-    (lambda d: d.update(colour="red"), "colour", "unknown key"),
-    (lambda d: d["nodes"][0].update(colour="red"), "nodes[0].colour", "unknown key"),
-    (lambda d: d.update(radio={"bandwith_hz": 1e6}), "radio.bandwith_hz", "unknown key"),
-    (lambda d: d.update(tau="16"), "tau", "an integer"),
-    (lambda d: d.update(start=[0]), "start", "a cell [x, y]"),
-    (lambda d: d.update(height_m=0), "height_m", "a number > 0"),
-    (lambda d: [n.update(weight=w) for n, w in zip(d["nodes"], [0.5, 0])],
-     "nodes[1].weight", "weights must be positive"),
-    (lambda d: d["nodes"][0].update(weight=1.0), "nodes", "a weight on every node or on none"),
-    (lambda d: d.pop("final"), "final", "required field is missing"),
-    (lambda d: d.update(nodes=[]), "nodes", "a non-empty list"),
-    (lambda d: d["nodes"][0].update(aoi_max=0), "nodes[0].aoi_max", "an integer >= 1"),
-])
+@pytest.mark.parametrize(
+    "mutate, field, expected",
+    [
+        (lambda d: d["nodes"][1].update(cell=[11, 3]), "nodes[1].cell", "inside the 11 x 11 grid"),
+        (lambda d: d.update(tau=9), "tau", "at least 10 slots"),
+        (lambda d: d["nodes"][0].update(battery_quanta=-1), "nodes[0].battery_quanta", "negative battery"),
+        (lambda d: d.update(colour="red"), "colour", "unknown key"),
+        (lambda d: d["nodes"][0].update(colour="red"), "nodes[0].colour", "unknown key"),
+        (lambda d: d.update(radio={"bandwith_hz": 1e6}), "radio.bandwith_hz", "unknown key"),
+        (lambda d: d.update(tau="16"), "tau", "an integer"),
+        (lambda d: d.update(start=[0]), "start", "a cell [x, y]"),
+        (lambda d: d.update(height_m=0), "height_m", "a number > 0"),
+        (
+            lambda d: [n.update(weight=w) for n, w in zip(d["nodes"], [0.5, 0])],
+            "nodes[1].weight",
+            "weights must be positive",
+        ),
+        (lambda d: d["nodes"][0].update(weight=1.0), "nodes", "a weight on every node or on none"),
+        (lambda d: d.pop("final"), "final", "required field is missing"),
+        (lambda d: d.update(nodes=[]), "nodes", "a non-empty list"),
+        (lambda d: d["nodes"][0].update(aoi_max=0), "nodes[0].aoi_max", "an integer >= 1"),
+    ],
+)
 def test_bad_input_names_file_field_and_expectation(tmp_path, mutate, field, expected):
     data = valid()
     mutate(data)

@@ -7,24 +7,28 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.baselines import DistancePolicy, RandomWalkPolicy
-from planner.policies import run_episode
-from planner.solver import (LowerBound, SolverTimeout, cost_units, solve, solve_beam,
-                            solve_exact)
+from planner.policies.base import run_episode
+from planner.policies.baselines import DistancePolicy, RandomWalkPolicy
+from planner.search.bounds import LowerBound, cost_units
+from planner.search.solver import SolverTimeout, solve, solve_beam, solve_exact
 from twin.model import Model, State, theorem1_bounds
 from twin.scenario import load_scenario, scenario_from_dict
 
 
 def exhaustive_cost_to_go(model: Model):
     """V(s): the least sum of c(k), k = s.slot..tau, over every feasible schedule (no pruning)."""
-    @functools.lru_cache(maxsize=None)
+
+    @functools.cache
     def value(state: State) -> float:
         if model.done(state):
             return 0.0
         if model.arrived(state):
             return model.tail_cost(state)
-        return min(cost + value(nxt) for nxt, cost in
-                   (model.step(state, a, check=False) for a in model.feasible_actions(state)))
+        return min(
+            cost + value(nxt)
+            for nxt, cost in (model.step(state, a, check=False) for a in model.feasible_actions(state))
+        )
+
     return value
 
 
@@ -50,17 +54,28 @@ def small_scenarios(draw):
     start, final = draw(cell), draw(cell)
     distance = abs(start[0] - final[0]) + abs(start[1] - final[1])
     m = draw(st.integers(1, 3))
-    nodes = [{"cell": draw(cell), "battery_quanta": draw(st.integers(0, 8)),
-              "aoi_max": draw(st.integers(1, 7))} for _ in range(m)]
+    nodes = [
+        {"cell": draw(cell), "battery_quanta": draw(st.integers(0, 8)), "aoi_max": draw(st.integers(1, 7))}
+        for _ in range(m)
+    ]
     if draw(st.booleans()):
         for node in nodes:
             node["weight"] = draw(st.sampled_from([0.5, 1.0, 2.0, 0.1 * np.pi]))
-    return scenario_from_dict({"grid_size": g, "cell_size_m": 100, "height_m": 100,
-                               "start": start, "final": final,
-                               "tau": draw(st.integers(max(1, distance), 8)), "nodes": nodes})
+    return scenario_from_dict(
+        {
+            "grid_size": g,
+            "cell_size_m": 100,
+            "height_m": 100,
+            "start": start,
+            "final": final,
+            "tau": draw(st.integers(max(1, distance), 8)),
+            "nodes": nodes,
+        }
+    )
 
 
 # --- the paper's instances ------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("y, optimum", [(5, 14), (6, 15), (7, 18), (8, 22), (9, 30), (10, 31)])
 def test_scenario_1_exact_optima(y, optimum):
@@ -80,8 +95,9 @@ def test_scenario_2_optimal_route_updates_node_1_from_2_8_and_node_2_from_8_8():
     model = Model(load_scenario("paper-2"))
     actions = solve_exact(model).actions
     states, _ = model.rollout(actions)
-    schedules = [(model.decode_action(a)[1], s.cell) for s, a in zip(states, actions)
-                 if model.decode_action(a)[1]]
+    schedules = [
+        (model.decode_action(a)[1], s.cell) for s, a in zip(states, actions) if model.decode_action(a)[1]
+    ]
     assert schedules == [(1, (2, 8)), (2, (8, 8))]
     assert [s.cell for s in states[:4]] == [(0, 5), (0, 6), (0, 7), (0, 8)]
     assert states[-1].cell == (10, 5)
@@ -147,6 +163,7 @@ def test_costs_are_integral_units_for_rational_weights():
 
 # --- agreement with a plain exhaustive DP -----------------------------------------------------------
 
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(small_scenarios())
 def test_exact_solver_agrees_with_exhaustive_dp(scenario):
@@ -187,12 +204,15 @@ def test_lower_bound_never_exceeds_the_cost_to_go(scenario):
     weights, unit, _ = cost_units(model)
     bound = LowerBound(model, weights)
     bound.add_dual(model.initial_state(), refine=True)
-    states = [s for s in reachable_states(model)
-              if s.slot >= 2 and not (model.done(s) or model.arrived(s))]
+    states = [s for s in reachable_states(model) if s.slot >= 2 and not (model.done(s) or model.arrived(s))]
     for slot in sorted({s.slot for s in states}):
         group = [s for s in states if s.slot == slot]
-        at = (slot, np.array([model.cell_index(s.cell) for s in group]),
-              np.array([s.aoi for s in group]), np.array([s.battery for s in group]))
+        at = (
+            slot,
+            np.array([model.cell_index(s.cell) for s in group]),
+            np.array([s.aoi for s in group]),
+            np.array([s.battery for s in group]),
+        )
         truth = np.array([value(s) for s in group])
         assert np.all(bound(*at) * unit <= truth + 1e-9)
         assert np.all(bound.rank(*at) * unit <= truth + 1e-9)
@@ -212,13 +232,25 @@ def test_beam_lies_between_the_optimum_and_the_no_update_cost(scenario, width):
 
 # --- Theorem 1 --------------------------------------------------------------------------------------
 
+
 def unbound_scenario(m: int, tau: int) -> Model:
     """Identical nodes whose batteries pay e_T from anywhere for every slot (e_T <= 33 on a 5 x 5
     grid), so neither energy nor distance binds."""
-    return Model(scenario_from_dict({
-        "grid_size": 5, "cell_size_m": 100, "height_m": 100, "start": [0, 2], "final": [4, 2],
-        "tau": tau, "nodes": [{"cell": [2, 4 - 2 * j], "battery_quanta": 33 * tau, "aoi_max": 50}
-                              for j in range(m)]}))
+    return Model(
+        scenario_from_dict(
+            {
+                "grid_size": 5,
+                "cell_size_m": 100,
+                "height_m": 100,
+                "start": [0, 2],
+                "final": [4, 2],
+                "tau": tau,
+                "nodes": [
+                    {"cell": [2, 4 - 2 * j], "battery_quanta": 33 * tau, "aoi_max": 50} for j in range(m)
+                ],
+            }
+        )
+    )
 
 
 @pytest.mark.parametrize("m, tau", [(1, 6), (2, 6), (3, 6), (3, 8)])

@@ -15,25 +15,39 @@ from pathlib import Path
 
 import pytest
 import yaml
-
-from planner.baselines import DistancePolicy, RandomWalkPolicy
-from planner.cli import main
-from planner.dqn import DQNConfig, DQNPolicy
-from planner.evaluate import evaluate
-from planner.policies import run_episode
-from planner.presets import preset_config
-from planner.sweep import (RAY_MISSING, SpecError, expand_trials, load_spec, read_results, report,
-                           run_sweep, spec_from_dict, spec_hash)
-from planner.train import train
 from test_fly import default_sigint
+
+from planner.cli import main
+from planner.experiments.sweep import (
+    RAY_MISSING,
+    SpecError,
+    expand_trials,
+    load_spec,
+    read_results,
+    report,
+    run_sweep,
+    spec_from_dict,
+    spec_hash,
+)
+from planner.learning.dqn import DQNConfig, DQNPolicy
+from planner.learning.presets import preset_config
+from planner.learning.train import train
+from planner.policies.base import run_episode
+from planner.policies.baselines import DistancePolicy, RandomWalkPolicy
+from planner.policies.evaluate import evaluate
 from twin.model import Model
 from twin.scenario import PRESETS
 
 # Two scenarios with known optima (paper-1-y5: 14, paper-2: 82), two seeds, two learning rates:
 # eight trials of a few thousand steps.
-BASE = {"name": "base", "scenarios": ["paper-1-y5", "paper-2"], "seeds": [0, 1],
-        "policies": ["dqn", "distance", "random"], "episodes": {"random": 20},
-        "train": {"steps": 2048, "grid": {"learning_rate": [3.0e-3, 1.0e-3]}}}
+BASE = {
+    "name": "base",
+    "scenarios": ["paper-1-y5", "paper-2"],
+    "seeds": [0, 1],
+    "policies": ["dqn", "distance", "random"],
+    "episodes": {"random": 20},
+    "train": {"steps": 2048, "grid": {"learning_rate": [3.0e-3, 1.0e-3]}},
+}
 RANDOM_EPISODES = 20
 DEADLINE_S = 120.0
 
@@ -46,9 +60,20 @@ def write_spec(folder: Path, data: dict, name: str = "spec.yaml") -> Path:
 
 def per_trial(rows: list[dict]) -> dict[str, tuple]:
     """What must not depend on where a trial ran: its G of every policy, steps and bound."""
-    return {row["key"]: (row["scenario"], row["seed"], row["hyperparameters"], row["sum_aoi"],
-                         row["env_steps"], row["gradient_steps"], row["bound"],
-                         row["bound_method"], row["status"]) for row in rows}
+    return {
+        row["key"]: (
+            row["scenario"],
+            row["seed"],
+            row["hyperparameters"],
+            row["sum_aoi"],
+            row["env_steps"],
+            row["gradient_steps"],
+            row["bound"],
+            row["bound_method"],
+            row["status"],
+        )
+        for row in rows
+    }
 
 
 def stored_done(out: Path) -> int:
@@ -61,8 +86,12 @@ def stored_done(out: Path) -> int:
 
 def stored_rows(out: Path) -> dict[str, tuple]:
     with sqlite3.connect(out / "sweep.db", timeout=30) as connection:
-        return {key: (status, started, finished) for key, status, started, finished in
-                connection.execute("SELECT key, status, started, finished FROM trials")}
+        return {
+            key: (status, started, finished)
+            for key, status, started, finished in connection.execute(
+                "SELECT key, status, started, finished FROM trials"
+            )
+        }
 
 
 def wait_for(condition, what: str) -> None:
@@ -74,9 +103,13 @@ def wait_for(condition, what: str) -> None:
 
 
 def sweep_process(*argv) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "planner.cli", "sweep", *map(str, argv)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=default_sigint)
+    return subprocess.Popen(
+        [sys.executable, "-m", "planner.cli", "sweep", *map(str, argv)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_sigint,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -96,10 +129,10 @@ def test_two_workers_store_the_results_of_one(serial, tmp_path):
 
 def test_ray_tasks_store_the_results_of_the_pool(serial, tmp_path):
     import ray
+
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        result = run_sweep(spec_from_dict(BASE), tmp_path / "ray", ray_address="local",
-                           progress=False)
+        result = run_sweep(spec_from_dict(BASE), tmp_path / "ray", ray_address="local", progress=False)
         assert ray.is_initialized()  # the test's session: used, not shut down
     finally:
         ray.shutdown()
@@ -108,17 +141,28 @@ def test_ray_tasks_store_the_results_of_the_pool(serial, tmp_path):
 
 
 def test_a_trial_stores_what_train_and_evaluate_give(serial):
-    row = next(r for r in read_results(serial) if r["scenario"] == "paper-2" and r["seed"] == 1
-               and r["hyperparameters"] == {"learning_rate": 1.0e-3})
+    row = next(
+        r
+        for r in read_results(serial)
+        if r["scenario"] == "paper-2" and r["seed"] == 1 and r["hyperparameters"] == {"learning_rate": 1.0e-3}
+    )
     scenario = PRESETS["paper-2"]
     model = Model(scenario)
     config = dataclasses.replace(preset_config("default", scenario), learning_rate=1.0e-3)
-    direct = train(scenario, steps=2048, seed=1, out_dir=serial.parent / "direct",
-                   progress=False, config=config, bound=(82.0, True))
+    direct = train(
+        scenario,
+        steps=2048,
+        seed=1,
+        out_dir=serial.parent / "direct",
+        progress=False,
+        config=config,
+        bound=(82.0, True),
+    )
     assert row["sum_aoi"] == {
-        "dqn": direct.sum_aoi, "distance": run_episode(model, DistancePolicy())[0],
-        "random": evaluate(model, RandomWalkPolicy(), RANDOM_EPISODES,
-                           seed=1 * RANDOM_EPISODES).sum_aoi_mean}
+        "dqn": direct.sum_aoi,
+        "distance": run_episode(model, DistancePolicy())[0],
+        "random": evaluate(model, RandomWalkPolicy(), RANDOM_EPISODES, seed=1 * RANDOM_EPISODES).sum_aoi_mean,
+    }
     assert (row["env_steps"], row["gradient_steps"]) == (direct.env_steps, direct.gradient_steps)
     assert (row["bound"], row["bound_optimal"], row["bound_method"]) == (82.0, True, "exact")
     policy = DQNPolicy.from_checkpoint(row["checkpoint"], scenario)
@@ -146,8 +190,12 @@ def test_resume_of_a_complete_sweep_runs_nothing(serial):
 
 def test_a_killed_worker_s_trial_is_retried_and_the_sweep_completes(tmp_path):
     # one trial of about 3 s: it never stops early, so the kill lands while it trains
-    spec = {"scenarios": ["paper-2"], "seeds": [0], "policies": ["dqn"],
-            "train": {"steps": 32_000, "grid": {"stop_at_optimum": [False]}}}
+    spec = {
+        "scenarios": ["paper-2"],
+        "seeds": [0],
+        "policies": ["dqn"],
+        "train": {"steps": 32_000, "grid": {"stop_at_optimum": [False]}},
+    }
     path = write_spec(tmp_path, spec)
     key = expand_trials(load_spec(path))[0].key
     out = tmp_path / "out"
@@ -166,8 +214,12 @@ def test_a_killed_worker_s_trial_is_retried_and_the_sweep_completes(tmp_path):
 
 def test_a_trial_that_raises_is_stored_failed_and_the_others_complete(tmp_path, capsys):
     # n_step beyond paper-2's 16 slots: no transition ever reaches the replay memory
-    spec = {"scenarios": ["paper-2"], "seeds": [0], "policies": ["dqn"],
-            "train": {"steps": 1024, "grid": {"n_step": [3, 1000]}}}
+    spec = {
+        "scenarios": ["paper-2"],
+        "seeds": [0],
+        "policies": ["dqn"],
+        "train": {"steps": 1024, "grid": {"n_step": [3, 1000]}},
+    }
     path = write_spec(tmp_path, spec)
     good, bad = expand_trials(load_spec(path))
     code = main(["sweep", str(path), "--workers", "1", "--out", str(tmp_path / "out")])
@@ -177,13 +229,18 @@ def test_a_trial_that_raises_is_stored_failed_and_the_others_complete(tmp_path, 
     assert (rows[good.key]["status"], rows[good.key]["attempts"]) == ("done", 1)
     assert (rows[bad.key]["status"], rows[bad.key]["attempts"]) == ("failed", 1)
     assert rows[bad.key]["error"].startswith("RuntimeError: ")
-    assert err.splitlines() == [f"planner: trial {bad.key} (paper-2, seed 0) failed: "
-                                f"{rows[bad.key]['error']}"]
+    assert err.splitlines() == [
+        f"planner: trial {bad.key} (paper-2, seed 0) failed: {rows[bad.key]['error']}"
+    ]
 
 
 def test_an_interrupted_sweep_resumes_without_running_a_trial_twice(tmp_path, capsys):
-    spec = {"scenarios": ["paper-1-y5"], "seeds": 4, "policies": ["dqn", "distance"],
-            "train": {"steps": 8_000, "grid": {"stop_at_optimum": [False]}}}
+    spec = {
+        "scenarios": ["paper-1-y5"],
+        "seeds": 4,
+        "policies": ["dqn", "distance"],
+        "train": {"steps": 8_000, "grid": {"stop_at_optimum": [False]}},
+    }
     path = write_spec(tmp_path, spec)
     out = tmp_path / "out"
     process = sweep_process(path, "--workers", 1, "--out", out)
@@ -192,14 +249,17 @@ def test_an_interrupted_sweep_resumes_without_running_a_trial_twice(tmp_path, ca
     _, err = process.communicate(timeout=DEADLINE_S)
     before = stored_rows(out)
     assert process.returncode == 130
-    assert err.splitlines()[-1] == (f"planner: sweep interrupted: {len(before)} of 4 trials "
-                                    f"stored in {out / 'sweep.db'}; --resume runs the rest")
+    assert err.splitlines()[-1] == (
+        f"planner: sweep interrupted: {len(before)} of 4 trials "
+        f"stored in {out / 'sweep.db'}; --resume runs the rest"
+    )
     assert 1 <= len(before) < 4
 
     code = main(["sweep", str(path), "--workers", "1", "--out", str(out), "--resume"])
     assert code == 0
     assert capsys.readouterr().out.startswith(
-        f"{out / 'sweep.db'}: {4 - len(before)} trials done, 0 failed, {len(before)} stored before")
+        f"{out / 'sweep.db'}: {4 - len(before)} trials done, 0 failed, {len(before)} stored before"
+    )
     after = stored_rows(out)
     assert sorted(after) == sorted(t.key for t in expand_trials(load_spec(path)))
     assert {key: after[key] for key in before} == before  # not run again
@@ -227,35 +287,49 @@ BAD_SPECS = [
     (with_changes(seed=[0]), "seed", "one of the known keys"),
     (with_changes(train__epochs=3), "train.epochs", "one of the known keys"),
     (with_changes(scenarios=["paper-9-*"]), "scenarios[0]", "a glob matching preset names"),
-    (with_changes(scenarios=["paper-2", "missing.yaml"]), "scenarios[1]",
-     "a preset name or a valid scenario file"),
+    (
+        with_changes(scenarios=["paper-2", "missing.yaml"]),
+        "scenarios[1]",
+        "a preset name or a valid scenario file",
+    ),
     (with_changes(scenarios=["bad-tau.yaml"]), "scenarios[0]", "field 'tau'"),
     (with_changes(seeds=[0, -1]), "seeds[1]", "an integer >= 0"),
     (with_changes(seeds=["one"]), "seeds[0]", "an integer >= 0"),
     (with_changes(policies=["dqn", "greedy"]), "policies[1]", "a policy (one of dqn, distance"),
     (with_changes(train=None), "train", "a train section"),
     (with_changes(train__preset="fast"), "train.preset[0]", "a training preset"),
-    (with_changes(train__grid={"lerning_rate": [1e-3]}), "train.grid.lerning_rate",
-     f"a hyperparameter of DQNConfig (one of {GRID_FIELDS})"),
-    (with_changes(train__grid={"torch_threads": [2]}), "train.grid.torch_threads",
-     "a hyperparameter of DQNConfig"),
-    (with_changes(train__grid={"learning_rate": ["fast"]}), "train.grid.learning_rate[0]",
-     "a number"),
-    (with_changes(train__grid={"hidden_sizes": [200]}), "train.grid.hidden_sizes[0]",
-     "a non-empty list of layer sizes"),
+    (
+        with_changes(train__grid={"lerning_rate": [1e-3]}),
+        "train.grid.lerning_rate",
+        f"a hyperparameter of DQNConfig (one of {GRID_FIELDS})",
+    ),
+    (
+        with_changes(train__grid={"torch_threads": [2]}),
+        "train.grid.torch_threads",
+        "a hyperparameter of DQNConfig",
+    ),
+    (with_changes(train__grid={"learning_rate": ["fast"]}), "train.grid.learning_rate[0]", "a number"),
+    (
+        with_changes(train__grid={"hidden_sizes": [200]}),
+        "train.grid.hidden_sizes[0]",
+        "a non-empty list of layer sizes",
+    ),
     (with_changes(train__grid={"double_dqn": [1]}), "train.grid.double_dqn[0]", "true or false"),
     (with_changes(train__steps=0), "train.steps", "an integer >= 1"),
-    (with_changes(train__steps_per_slot=100), "train.steps_per_slot",
-     "either train.steps or train.steps_per_slot, not both"),
+    (
+        with_changes(train__steps_per_slot=100),
+        "train.steps_per_slot",
+        "either train.steps or train.steps_per_slot, not both",
+    ),
     (with_changes(episodes={"random": 0}), "episodes.random", "an integer >= 1"),
     (with_changes(bound="tight"), "bound", "one of auto, exact, beam, none"),
 ]
 
 
-@pytest.mark.parametrize("data, field, expected", BAD_SPECS,
-                         ids=[f"{field}-{i}" for i, (_, field, _) in enumerate(BAD_SPECS)])
-def test_a_bad_field_is_refused_before_any_trial_naming_it(tmp_path, capsys, data, field,
-                                                            expected):
+@pytest.mark.parametrize(
+    "data, field, expected", BAD_SPECS, ids=[f"{field}-{i}" for i, (_, field, _) in enumerate(BAD_SPECS)]
+)
+def test_a_bad_field_is_refused_before_any_trial_naming_it(tmp_path, capsys, data, field, expected):
     bad_tau = {**PRESETS["paper-2"].to_dict(), "tau": 0}
     (tmp_path / "bad-tau.yaml").write_text(yaml.safe_dump(bad_tau))
     path = write_spec(tmp_path, data)
@@ -272,16 +346,19 @@ def test_a_bad_field_is_refused_before_any_trial_naming_it(tmp_path, capsys, dat
 def test_the_unknown_hyperparameter_message_is_the_documented_one():
     with pytest.raises(SpecError) as caught:
         spec_from_dict(with_changes(train__grid={"lerning_rate": [1e-3]}), source="SPEC")
-    assert str(caught.value) == ("SPEC: field 'train.grid.lerning_rate': expected a hyperparameter "
-                                 f"of DQNConfig (one of {GRID_FIELDS})")
+    assert str(caught.value) == (
+        "SPEC: field 'train.grid.lerning_rate': expected a hyperparameter "
+        f"of DQNConfig (one of {GRID_FIELDS})"
+    )
 
 
 def test_an_out_folder_holding_a_sweep_is_refused_without_resume(serial, tmp_path, capsys):
     path = write_spec(tmp_path, BASE)
     code = main(["sweep", str(path), "--out", str(serial)])
     assert code == 2
-    assert capsys.readouterr().err == (f"planner: error: {serial} already holds a sweep "
-                                       "(sweep.db): use --resume or another --out\n")
+    assert capsys.readouterr().err == (
+        f"planner: error: {serial} already holds a sweep (sweep.db): use --resume or another --out\n"
+    )
 
 
 def test_resume_with_another_spec_is_refused_naming_both_hashes(serial, tmp_path, capsys):
@@ -290,10 +367,12 @@ def test_resume_with_another_spec_is_refused_naming_both_hashes(serial, tmp_path
     code = main(["sweep", str(path), "--out", str(serial), "--resume"])
     err = capsys.readouterr().err
     assert code == 2
-    assert err == (f"planner: error: {serial / 'sweep.db'} holds the sweep of spec "
-                   f"{spec_hash(spec_from_dict(BASE))}, not of this spec "
-                   f"{spec_hash(spec_from_dict(other))}: resume it with its own spec, or use "
-                   "another --out\n")
+    assert err == (
+        f"planner: error: {serial / 'sweep.db'} holds the sweep of spec "
+        f"{spec_hash(spec_from_dict(BASE))}, not of this spec "
+        f"{spec_hash(spec_from_dict(other))}: resume it with its own spec, or use "
+        "another --out\n"
+    )
 
 
 def test_ray_without_the_extra_is_one_line(tmp_path, capsys, monkeypatch):
@@ -306,28 +385,36 @@ def test_ray_without_the_extra_is_one_line(tmp_path, capsys, monkeypatch):
 
 
 def test_trials_go_scenario_preset_grid_point_seed():
-    spec = spec_from_dict({"scenarios": ["paper-4-*"], "seeds": 2, "policies": ["dqn", "random"],
-                           "train": {"preset": ["default", "paper"], "steps_per_slot": 100,
-                                     "grid": {"learning_rate": [1e-3, "3e-3"]}}})
+    spec = spec_from_dict(
+        {
+            "scenarios": ["paper-4-*"],
+            "seeds": 2,
+            "policies": ["dqn", "random"],
+            "train": {
+                "preset": ["default", "paper"],
+                "steps_per_slot": 100,
+                "grid": {"learning_rate": [1e-3, "3e-3"]},
+            },
+        }
+    )
     trials = expand_trials(spec)
     names = [f"paper-4-tau{tau}" for tau in range(10, 101, 10)]
     assert [(t.scenario, t.preset, t.hyperparameters, t.seed) for t in trials] == [
-        (name, preset, {"learning_rate": lr}, seed) for name, preset, lr, seed
-        in itertools.product(names, ["default", "paper"], [1e-3, 3e-3], [0, 1])]
+        (name, preset, {"learning_rate": lr}, seed)
+        for name, preset, lr, seed in itertools.product(names, ["default", "paper"], [1e-3, 3e-3], [0, 1])
+    ]
     assert [t.steps for t in trials] == [100 * PRESETS[t.scenario].tau for t in trials]
     assert {t.episodes["random"] for t in trials} == {1000}  # DEFAULT_EPISODES
     assert len({t.key for t in trials}) == len(trials) == 80
 
 
 def test_the_spec_hash_follows_scenario_content_not_names(tmp_path):
-    (tmp_path / "copy.yaml").write_text(yaml.safe_dump({**PRESETS["paper-2"].to_dict(),
-                                                        "name": "copy"}))
+    (tmp_path / "copy.yaml").write_text(yaml.safe_dump({**PRESETS["paper-2"].to_dict(), "name": "copy"}))
     by_name = spec_from_dict({**BASE, "scenarios": ["paper-2"]})
     by_file = spec_from_dict({**BASE, "scenarios": ["copy.yaml"]}, base_dir=tmp_path)
     assert by_file.scenarios[0].name == "copy"
     assert spec_hash(by_file) == spec_hash(by_name)
-    assert spec_hash(spec_from_dict({**BASE, "scenarios": ["paper-2"], "seeds": [0]})) \
-        != spec_hash(by_name)
+    assert spec_hash(spec_from_dict({**BASE, "scenarios": ["paper-2"], "seeds": [0]})) != spec_hash(by_name)
 
 
 def test_the_example_spec_is_valid():
@@ -339,16 +426,20 @@ def test_the_example_spec_is_valid():
 def test_report_tables_every_trial_and_plots_each_family(serial, capsys):
     text = report(serial)
     lines = text.splitlines()
-    header = ("| trial | scenario | seed | preset | hyperparameters | G dqn | G distance | "
-              "G random | bound | env steps | seconds | attempts | status |")
+    header = (
+        "| trial | scenario | seed | preset | hyperparameters | G dqn | G distance | "
+        "G random | bound | env steps | seconds | attempts | status |"
+    )
     assert lines[lines.index(header) + 1] == "|" + "---|" * 13
     for row in read_results(serial):
         g = [f"{row['sum_aoi'][p]:.6g}" for p in ("dqn", "distance", "random")]
         bound = f"{row['bound']:.6g} (exact)"
-        expected = (f"| {row['key']} | {row['scenario']} | {row['seed']} | default | "
-                    f"learning_rate={row['hyperparameters']['learning_rate']} | "
-                    f"{' | '.join(g)} | {bound} | {row['env_steps']} | {row['seconds']:.1f} | "
-                    "1 | done |")
+        expected = (
+            f"| {row['key']} | {row['scenario']} | {row['seed']} | default | "
+            f"learning_rate={row['hyperparameters']['learning_rate']} | "
+            f"{' | '.join(g)} | {bound} | {row['env_steps']} | {row['seconds']:.1f} | "
+            "1 | done |"
+        )
         assert expected in lines
     for family in ("paper-1", "scenarios"):  # paper-1-y5 against y; paper-2 has no axis
         assert (serial / f"report-{family}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -13,11 +13,11 @@ from dataclasses import replace
 
 import pytest
 
-from planner.checkpoint import CheckpointError
-from planner.dqn import DQNConfig, DQNPolicy
-from planner.policies import run_episode
-from planner.presets import PAPER, preset_config
-from planner.train import add_train_arguments, cmd_train, epsilon_at, train
+from planner.learning.checkpoint import CheckpointError
+from planner.learning.dqn import DQNConfig, DQNPolicy
+from planner.learning.presets import PAPER, preset_config
+from planner.learning.train import add_train_arguments, cmd_train, epsilon_at, train
+from planner.policies.base import run_episode
 from twin.model import Model
 from twin.scenario import PRESETS
 
@@ -41,11 +41,20 @@ def test_short_training_run_on_paper_1_y5_reaches_its_optimum_14(tmp_path):
 
 def test_resume_continues_the_step_count(tmp_path):
     config = replace(preset_config("default", PRESETS["paper-2"]), **SHORT)
-    first = train("paper-2", steps=2048, seed=1, out_dir=tmp_path, progress=False, config=config,
-                  bound=(82.0, True))
+    first = train(
+        "paper-2", steps=2048, seed=1, out_dir=tmp_path, progress=False, config=config, bound=(82.0, True)
+    )
     assert first.env_steps == 2048
-    second = train("paper-2", steps=4096, seed=1, out_dir=tmp_path, resume=True, progress=False,
-                   config=config, bound=(82.0, True))
+    second = train(
+        "paper-2",
+        steps=4096,
+        seed=1,
+        out_dir=tmp_path,
+        resume=True,
+        progress=False,
+        config=config,
+        bound=(82.0, True),
+    )
     assert second.env_steps == 4096
     assert second.gradient_steps > first.gradient_steps
     steps = [int(row["env_steps"]) for row in metrics_rows(tmp_path)]
@@ -58,16 +67,22 @@ def test_resume_continues_the_step_count(tmp_path):
 
 def test_resume_without_a_checkpoint_is_refused(tmp_path):
     with pytest.raises(CheckpointError, match="nothing to resume"):
-        train("paper-2", steps=1024, out_dir=tmp_path, resume=True, progress=False,
-              bound=(82.0, True))
+        train("paper-2", steps=1024, out_dir=tmp_path, resume=True, progress=False, bound=(82.0, True))
 
 
 def test_resume_for_another_scenario_is_refused(tmp_path):
     config = replace(preset_config("default", PRESETS["paper-2"]), **SHORT)
     train("paper-2", steps=1024, out_dir=tmp_path, progress=False, config=config, bound=(82.0, True))
     with pytest.raises(CheckpointError, match="trained for scenario 'paper-2', not 'paper-1-y6'"):
-        train("paper-1-y6", steps=2048, out_dir=tmp_path, resume=True, progress=False,
-              config=config, bound=(15.0, True))
+        train(
+            "paper-1-y6",
+            steps=2048,
+            out_dir=tmp_path,
+            resume=True,
+            progress=False,
+            config=config,
+            bound=(15.0, True),
+        )
 
 
 def press_ctrl_c_once_training(after_s: float) -> threading.Thread:
@@ -88,14 +103,22 @@ def press_ctrl_c_once_training(after_s: float) -> threading.Thread:
 def test_ctrl_c_saves_a_resumable_checkpoint(tmp_path):
     config = replace(preset_config("default", PRESETS["paper-2"]), **SHORT)
     presser = press_ctrl_c_once_training(after_s=1.0)
-    result = train("paper-2", steps=10_000_000, out_dir=tmp_path, progress=False, config=config,
-                   bound=(82.0, True))
+    result = train(
+        "paper-2", steps=10_000_000, out_dir=tmp_path, progress=False, config=config, bound=(82.0, True)
+    )
     presser.join()
     assert result.interrupted
     metadata = json.loads((tmp_path / "resume.json").read_text())
     assert 0 < metadata["env_steps"] == result.env_steps < 10_000_000
-    resumed = train("paper-2", steps=result.env_steps + 1024, out_dir=tmp_path, resume=True,
-                    progress=False, config=config, bound=(82.0, True))
+    resumed = train(
+        "paper-2",
+        steps=result.env_steps + 1024,
+        out_dir=tmp_path,
+        resume=True,
+        progress=False,
+        config=config,
+        bound=(82.0, True),
+    )
     assert not resumed.interrupted
     assert resumed.env_steps == result.env_steps + 1024
 
@@ -112,10 +135,21 @@ def test_metrics_csv_has_one_row_per_greedy_evaluation(tmp_path):
 
 
 def test_epsilon_is_one_before_learning_then_decays_linearly():
-    config = DQNConfig(total_steps=10_000, learning_starts=1_000, epsilon_start=1.0,
-                       epsilon_end=0.2, exploration_fraction=0.5)
-    assert [epsilon_at(config, s) for s in (0, 999, 1_000, 3_500, 6_000, 9_000)] == \
-        [1.0, 1.0, 1.0, 0.6, 0.2, 0.2]
+    config = DQNConfig(
+        total_steps=10_000,
+        learning_starts=1_000,
+        epsilon_start=1.0,
+        epsilon_end=0.2,
+        exploration_fraction=0.5,
+    )
+    assert [epsilon_at(config, s) for s in (0, 999, 1_000, 3_500, 6_000, 9_000)] == [
+        1.0,
+        1.0,
+        1.0,
+        0.6,
+        0.2,
+        0.2,
+    ]
 
 
 def test_paper_preset_takes_the_authors_steps_per_scenario():
@@ -123,8 +157,12 @@ def test_paper_preset_takes_the_authors_steps_per_scenario():
     assert preset_config("paper", PRESETS["paper-1-y7"]).buffer_size == 100_000
     assert preset_config("paper", PRESETS["paper-4-tau50"]).total_steps == 500_000
     assert preset_config("paper", PRESETS["paper-5-k2"]).total_steps == 2_000_000
-    assert (PAPER.hidden_sizes, PAPER.learning_rate, PAPER.batch_size, PAPER.epsilon_end) == \
-        ((200,), 1e-3, 200, 0.1)
+    assert (PAPER.hidden_sizes, PAPER.learning_rate, PAPER.batch_size, PAPER.epsilon_end) == (
+        (200,),
+        1e-3,
+        200,
+        0.1,
+    )
 
 
 def test_default_preset_scales_length_memory_and_exploration_with_the_horizon():
@@ -169,8 +207,7 @@ def test_a_training_recording_holds_the_greedy_g_epsilon_and_loss_on_the_step_ti
     from test_recorder import scalars, verify
 
     rrd = tmp_path / "train.rrd"
-    result = train("paper-1-y5", steps=100_000, seed=0, out_dir=tmp_path / "run", progress=False,
-                   rrd=rrd)
+    result = train("paper-1-y5", steps=100_000, seed=0, out_dir=tmp_path / "run", progress=False, rrd=rrd)
     verify(rrd)
     greedy = scalars(rrd, "train/greedy_sum_aoi", timeline="step")
     assert greedy[-1] == (result.env_steps, 14.0)  # the last evaluation found the optimum

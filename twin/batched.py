@@ -73,11 +73,14 @@ class BatchedAoIEnv:
         # further table the bits of its own nodes; a mask is the AND of the tables' rows.
         starts = [0, *range(FIRST_TABLE_NODES, m, TABLE_NODES)]
         self._table_nodes = [slice(s, min(m, e)) for s, e in zip(starts, [*starts[1:], m])]
-        shifts = [j + len(MOVES) if j < FIRST_TABLE_NODES else (j - FIRST_TABLE_NODES) % TABLE_NODES
-                  for j in range(m)]
+        shifts = [
+            j + len(MOVES) if j < FIRST_TABLE_NODES else (j - FIRST_TABLE_NODES) % TABLE_NODES
+            for j in range(m)
+        ]
         self._bit_column = np.array(shifts)[:, None]
-        self._mask_tables = [self._mask_table(nodes, first=t == 0)
-                             for t, nodes in enumerate(self._table_nodes)]
+        self._mask_tables = [
+            self._mask_table(nodes, first=t == 0) for t, nodes in enumerate(self._table_nodes)
+        ]
 
         # State: rows x, y, slack, A_1..A_M, e_1..e_M of `_state` are the observation, transposed.
         self.slot = np.empty(b, dtype=np.int64)
@@ -100,8 +103,15 @@ class BatchedAoIEnv:
         self._codes = np.empty((len(self._mask_tables), b), dtype=np.int64)
         self._part = np.empty((b, a), dtype=bool)
         self._row_base = np.arange(b, dtype=np.int64) * a
-        self._outputs = [(np.empty((b, d), dtype=np.float32), np.empty(b), np.empty(b, dtype=bool),
-                          np.empty((b, a), dtype=bool)) for _ in range(2)]
+        self._outputs = [
+            (
+                np.empty((b, d), dtype=np.float32),
+                np.empty(b),
+                np.empty(b, dtype=bool),
+                np.empty((b, a), dtype=bool),
+            )
+            for _ in range(2)
+        ]
         self._turn = 0
 
         self.reset()
@@ -109,19 +119,22 @@ class BatchedAoIEnv:
     @property
     def aoi(self) -> np.ndarray:
         """A_m(n) of every env, [B, M] (a view)."""
-        return self._state[3:3 + self.num_nodes].T
+        return self._state[3 : 3 + self.num_nodes].T
 
     @property
     def battery(self) -> np.ndarray:
         """e_m(n) of every env in quanta, [B, M] (a view)."""
-        return self._state[3 + self.num_nodes:].T
+        return self._state[3 + self.num_nodes :].T
 
     def state_of(self, env: int) -> State:
         """s(n) of one env as the model's `State`."""
         model = self.model
-        return State(slot=int(self.slot[env]), cell=model.cell_of(self.cell[env]),
-                     aoi=tuple(int(x) for x in self.aoi[env]),
-                     battery=tuple(int(x) for x in self.battery[env]))
+        return State(
+            slot=int(self.slot[env]),
+            cell=model.cell_of(self.cell[env]),
+            aoi=tuple(int(x) for x in self.aoi[env]),
+            battery=tuple(int(x) for x in self.battery[env]),
+        )
 
     def reset(self) -> tuple[np.ndarray, np.ndarray]:
         """Start a new episode in every env: returns (obs [B, D], mask [B, A])."""
@@ -137,8 +150,9 @@ class BatchedAoIEnv:
         """Advance every env one slot: returns (obs, reward, terminated, mask)."""
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,) or actions.dtype.kind not in "iu":
-            raise ValueError(f"actions must be {self.num_envs} integers, got shape {actions.shape} "
-                             f"of {actions.dtype}")
+            raise ValueError(
+                f"actions must be {self.num_envs} integers, got shape {actions.shape} of {actions.dtype}"
+            )
         actions = actions.astype(np.int64, copy=False)
         finished = self._finished
         if finished.any():
@@ -177,8 +191,7 @@ class BatchedAoIEnv:
         """Raise InfeasibleAction unless every live env's action is in its A(s(n))."""
         if actions.min() < 0 or actions.max() >= self.num_actions:
             env = int(np.flatnonzero((actions < 0) | (actions >= self.num_actions))[0])
-            raise InfeasibleAction(f"env {env}: action {actions[env]} is not in "
-                                   f"0..{self.num_actions - 1}")
+            raise InfeasibleAction(f"env {env}: action {actions[env]} is not in 0..{self.num_actions - 1}")
         np.add(self._row_base, actions, out=self._index)
         feasible = self._mask.reshape(-1).take(self._index)
         if not self.autoreset:
@@ -193,7 +206,7 @@ class BatchedAoIEnv:
         """One slot of k envs, in place on their arrays: returns (cost with tail [k], arrived [k])."""
         k = actions.shape[0]
         m = self.num_nodes
-        aoi, battery = state[3:3 + m], state[3 + m:]
+        aoi, battery = state[3 : 3 + m], state[3 + m :]
         cost, products = self._cost[:k], self._products[:, :k]
         node, index, updated = self._node[:k], self._index[:k], self._updated[:, :k]
 
@@ -241,7 +254,7 @@ class BatchedAoIEnv:
 
         bits, codes = self._bits, self._codes
         np.take(self._quanta, cell, axis=1, out=self._quanta_here)
-        np.greater_equal(state[3 + self.num_nodes:], self._quanta_here, out=bits)  # e_m >= e_T,m
+        np.greater_equal(state[3 + self.num_nodes :], self._quanta_here, out=bits)  # e_m >= e_T,m
         np.left_shift(bits, self._bit_column, out=bits)
         for code, nodes in zip(codes, self._table_nodes):
             np.bitwise_or.reduce(bits[nodes], axis=0, out=code)
@@ -262,8 +275,11 @@ class BatchedAoIEnv:
         shift = len(MOVES) if first else 0
         width = nodes.stop - nodes.start
         codes = np.arange(1 << (shift + width))
-        moves = (codes[:, None] >> np.arange(len(MOVES))) & 1 if first \
+        moves = (
+            (codes[:, None] >> np.arange(len(MOVES))) & 1
+            if first
             else np.ones((codes.size, len(MOVES)), dtype=np.int64)
+        )
         allowed = np.ones((codes.size, k), dtype=np.int64)
         for i in range(width):
             allowed[:, nodes.start + i + 1] = (codes >> (shift + i)) & 1

@@ -55,7 +55,7 @@ class AoIEnv(gym.Env[np.ndarray, int]):
     ## Description
 
     One mission of the model of Abd-Elmagid et al., "Deep Reinforcement Learning for Minimizing
-    Age-of-Information in UAV-assisted Networks" (Globecom 2019), as made exact by MODEL.md. A UAV
+    Age-of-Information in UAV-assisted Networks" (Globecom 2019), as made exact by docs/model.md. A UAV
     flies over a `G x G` grid from `L_i` to `L_f` in `tau` slots. In each slot it schedules at most
     one ground node to send a status update, paid from that node's battery (eqs. 3-5), then moves
     one cell. The goal is the least weighted sum-AoI `G = sum_n c(n)` (eq. 7). One step is one slot.
@@ -97,7 +97,7 @@ class AoIEnv(gym.Env[np.ndarray, int]):
 
     ## Episode End
 
-    Termination when the UAV reaches `L_f` (the paper's terminal case 1, MODEL.md "Arrival ends
+    Termination when the UAV reaches `L_f` (the paper's terminal case 1, docs/model.md "Arrival ends
     data collection"); masked moves make every episode end there, at slot `tau` at the latest.
     Running on to `tau` would only add slots where the UAV stays and schedules nobody, with a
     deterministic cost, so ending at arrival and paying that cost at once is a documented
@@ -117,10 +117,10 @@ class AoIEnv(gym.Env[np.ndarray, int]):
 
     ```
 
-    | Parameter     | Type                   | Default     | Description                                          |
-    |---------------|------------------------|-------------|------------------------------------------------------|
-    | `scenario`    | **str** or `Scenario`  | `"paper-2"` | a preset name, a path to a YAML scenario, a Scenario |
-    | `render_mode` | **str** or None        | None        | `"ansi"`: `render()` returns the grid as text         |
+    | Parameter     | Type                  | Default     | Description                                      |
+    |---------------|-----------------------|-------------|--------------------------------------------------|
+    | `scenario`    | **str** or `Scenario` | `"paper-2"` | a preset name, a YAML scenario path, a Scenario  |
+    | `render_mode` | **str** or None       | None        | `"ansi"`: `render()` returns the grid as text    |
 
     `info` holds `action_mask` (int8, length `5 (M + 1)`) and `slot` (n of the returned state).
 
@@ -130,6 +130,13 @@ class AoIEnv(gym.Env[np.ndarray, int]):
     """
 
     metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    action_space: FeasibleActions  # type: ignore[assignment]  # a Discrete that samples under the mask
+    # The current state, as the hot path of `step` reads it.
+    _slot: int
+    _cell: int
+    _aoi: list[int]
+    _battery: list[int]
+    _mask: np.ndarray
 
     def __init__(self, scenario: str | Scenario = DEFAULT_SCENARIO, render_mode: str | None = None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -166,8 +173,12 @@ class AoIEnv(gym.Env[np.ndarray, int]):
     def state(self) -> State:
         """s(n), the state the next step acts in."""
         g = self._grid_size
-        return State(slot=self._slot, cell=(self._cell // g, self._cell % g), aoi=tuple(self._aoi),
-                     battery=tuple(self._battery))
+        return State(
+            slot=self._slot,
+            cell=(self._cell // g, self._cell % g),
+            aoi=tuple(self._aoi),
+            battery=tuple(self._battery),
+        )
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -225,8 +236,10 @@ class AoIEnv(gym.Env[np.ndarray, int]):
         marks[self.state.cell] = "U"
         rows = ["".join(marks.get((x, y), ".") for x in range(g)) for y in reversed(range(g))]
         state = self.state
-        rows.append(f"slot {state.slot}/{self._tau}  slack {model.slack(state)}  "
-                    f"aoi {list(state.aoi)}  battery {list(state.battery)}")
+        rows.append(
+            f"slot {state.slot}/{self._tau}  slack {model.slack(state)}  "
+            f"aoi {list(state.aoi)}  battery {list(state.battery)}"
+        )
         return "\n".join(rows) + "\n"
 
     def _current_mask(self) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The paper's model made exact: geometry, moves, slack, energy quanta, AoI and cost (MODEL.md).
+"""The paper's model made exact: geometry, moves, slack, energy quanta, AoI and cost (docs/model.md).
 
 `Model(scenario)` compiles a scenario into lookup tables that the scalar environment, the batched
 environment, the solvers and the flight loop all share, so every one of them applies the same
@@ -35,7 +35,7 @@ def transmit_energy_j(scenario: Scenario, uav_cell: tuple[int, int], node_cell: 
     radio = scenario.radio
     dx_m = (uav_cell[0] - node_cell[0]) * scenario.cell_size_m
     dy_m = (uav_cell[1] - node_cell[1]) * scenario.cell_size_m
-    gain = radio.beta0 / (scenario.height_m ** 2 + dx_m ** 2 + dy_m ** 2)  # eq. (1)
+    gain = radio.beta0 / (scenario.height_m**2 + dx_m**2 + dy_m**2)  # eq. (1)
     noise_w = 10.0 ** ((radio.noise_dbm - 30.0) / 10.0)
     return noise_w / gain * (2.0 ** (radio.packet_bits / radio.bandwidth_hz) - 1.0)  # eq. (4)
 
@@ -60,7 +60,7 @@ class State:
 
 
 def theorem1_bounds(num_nodes: int, tau: int, aoi_max: int) -> tuple[float, float]:
-    """Theorem 1 as corrected in MODEL.md: (min G, max G) for identical nodes with lambda = 1/M."""
+    """Theorem 1 as corrected in docs/model.md: (min G, max G) for identical nodes with lambda = 1/M."""
     m = num_nodes
     lo = sum((n * m - n * (n - 1) / 2) / m for n in range(1, min(tau, m - 1) + 1))
     lo += max(0, tau - m + 1) * (m + 1) / 2
@@ -102,8 +102,12 @@ class Model:
         self.move_feasible[self.tau + 1] = False
         # eq. (3)-(4): e_T,m with the UAV in each cell.
         self.transmit_quanta = np.array(
-            [[energy_quanta(transmit_energy_j(s, c, node.cell), s.radio.quantum_mj)
-              for node in s.nodes] for c in cells], dtype=np.int64)
+            [
+                [energy_quanta(transmit_energy_j(s, c, node.cell), s.radio.quantum_mj) for node in s.nodes]
+                for c in cells
+            ],
+            dtype=np.int64,
+        )
         self.weights = np.array([node.weight for node in s.nodes], dtype=np.float64)
         self.aoi_max = np.array([node.aoi_max for node in s.nodes], dtype=np.int64)
         self.battery_max = np.array([node.battery_quanta for node in s.nodes], dtype=np.int64)
@@ -141,8 +145,12 @@ class Model:
     # --- states ---------------------------------------------------------------------------------
     def initial_state(self) -> State:
         s = self.scenario
-        return State(slot=1, cell=s.start, aoi=tuple(s.initial_aoi for _ in s.nodes),
-                     battery=tuple(n.battery_quanta for n in s.nodes))
+        return State(
+            slot=1,
+            cell=s.start,
+            aoi=tuple(s.initial_aoi for _ in s.nodes),
+            battery=tuple(n.battery_quanta for n in s.nodes),
+        )
 
     def slack(self, state: State) -> int:
         """t_u(n) = (tau - n + 1) - D(L_u(n)): slots to spare before heading for L_f."""
@@ -212,21 +220,27 @@ class Model:
         move, node = self.decode_action(action)
         if self.arrived(state):
             if move != IDLE or node != 0:
-                return (f"the UAV has arrived at the final cell {list(self.scenario.final)}: it "
-                        "stays there (I) and schedules nobody (0)")
+                return (
+                    f"the UAV has arrived at the final cell {list(self.scenario.final)}: it "
+                    "stays there (I) and schedules nobody (0)"
+                )
             return None
         nxt = self.cell_of(self.next_cell[self.cell_index(state.cell), move])
         remaining = self.tau - state.slot
         dist = int(self.distance_to_final[self.cell_index(nxt)])
         if dist > remaining:
-            return (f"move {MOVES[move]} to {list(nxt)} leaves {dist} cells to the final cell "
-                    f"{list(self.scenario.final)} with only {remaining} slots left")
+            return (
+                f"move {MOVES[move]} to {list(nxt)} leaves {dist} cells to the final cell "
+                f"{list(self.scenario.final)} with only {remaining} slots left"
+            )
         if node:
             need = self.transmit_quanta_at(state.cell)[node - 1]
             have = state.battery[node - 1]
             if have < need:
-                return (f"node {node} needs {need} quanta to send from the UAV's cell "
-                        f"{list(state.cell)} but has {have}")
+                return (
+                    f"node {node} needs {need} quanta to send from the UAV's cell "
+                    f"{list(state.cell)} but has {have}"
+                )
         return None
 
     # --- dynamics -------------------------------------------------------------------------------
@@ -239,10 +253,14 @@ class Model:
         move, node = self.decode_action(action)
         cost = self.slot_cost(state)
         quanta = self.transmit_quanta_at(state.cell)  # transmission happens before the move
-        aoi = tuple(1 if node == j + 1 else min(amax, a + 1)  # eq. (6)
-                    for j, (a, amax) in enumerate(zip(state.aoi, self._aoi_max)))
-        battery = tuple(e - quanta[j] if node == j + 1 else e  # eq. (5)
-                        for j, e in enumerate(state.battery))
+        aoi = tuple(
+            1 if node == j + 1 else min(amax, a + 1)  # eq. (6)
+            for j, (a, amax) in enumerate(zip(state.aoi, self._aoi_max))
+        )
+        battery = tuple(
+            e - quanta[j] if node == j + 1 else e  # eq. (5)
+            for j, e in enumerate(state.battery)
+        )
         cell = self.cell_of(self.next_cell[self.cell_index(state.cell), move])
         return State(slot=state.slot + 1, cell=cell, aoi=aoi, battery=battery), cost
 

@@ -1,4 +1,4 @@
-"""Scenarios: the numbers that define one instance of the paper's model (MODEL.md).
+"""Scenarios: the numbers that define one instance of the paper's model (docs/model.md).
 
 A scenario is a YAML mapping (see README, "Scenario format"), or one of the named presets of the
 paper's Section IV. `load_scenario(spec)` takes either a preset name or a path to a YAML file and
@@ -12,13 +12,14 @@ import dataclasses
 import hashlib
 import json
 import math
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-# beta0 = (2^20 - 1) * 1e-6 makes e_T = 1 + dx^2 + dy^2 quanta exactly for h = c = 100 m (MODEL.md).
+# beta0 = (2^20 - 1) * 1e-6 makes e_T = 1 + dx^2 + dy^2 quanta exactly for h = c = 100 m (docs/model.md).
 PAPER_BETA0 = 1.048575
 
 
@@ -49,7 +50,7 @@ class Node:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One instance of the model. Cells are `(x, y)` grid indices; see MODEL.md for every rule."""
+    """One instance of the model. Cells are `(x, y)` grid indices; see docs/model.md for every rule."""
 
     name: str
     grid_size: int  # G: the grid is G x G cells
@@ -79,8 +80,12 @@ class Scenario:
             "initial_aoi": self.initial_aoi,
             "radio": dataclasses.asdict(self.radio),
             "nodes": [
-                {"cell": list(n.cell), "battery_quanta": n.battery_quanta, "aoi_max": n.aoi_max,
-                 "weight": n.weight}
+                {
+                    "cell": list(n.cell),
+                    "battery_quanta": n.battery_quanta,
+                    "aoi_max": n.aoi_max,
+                    "weight": n.weight,
+                }
                 for n in self.nodes
             ],
         }
@@ -100,15 +105,28 @@ class _FlowListDumper(yaml.SafeDumper):
 
 
 _FlowListDumper.add_representer(
-    list, lambda dumper, data: dumper.represent_sequence(
-        "tag:yaml.org,2002:seq", data, flow_style=not any(isinstance(v, dict) for v in data)))
+    list,
+    lambda dumper, data: dumper.represent_sequence(
+        "tag:yaml.org,2002:seq", data, flow_style=not any(isinstance(v, dict) for v in data)
+    ),
+)
 
 
 # ---------------------------------------------------------------------------------------------
 # Validation
 
-_TOP_KEYS = {"name", "grid_size", "cell_size_m", "height_m", "start", "final", "tau", "nodes",
-             "radio", "initial_aoi"}
+_TOP_KEYS = {
+    "name",
+    "grid_size",
+    "cell_size_m",
+    "height_m",
+    "start",
+    "final",
+    "tau",
+    "nodes",
+    "radio",
+    "initial_aoi",
+}
 _REQUIRED = {"grid_size", "cell_size_m", "height_m", "start", "final", "tau", "nodes"}
 _NODE_KEYS = {"cell", "battery_quanta", "aoi_max", "weight"}
 _RADIO_KEYS = {f.name for f in dataclasses.fields(Radio)}
@@ -146,16 +164,22 @@ class FieldChecker:
         return float(value)
 
     def cell(self, value: Any, field: str, grid_size: int) -> tuple[int, int]:
-        if (not isinstance(value, (list, tuple)) or len(value) != 2
-                or any(isinstance(v, bool) or not isinstance(v, int) for v in value)):
+        if (
+            not isinstance(value, (list, tuple))
+            or len(value) != 2
+            or any(isinstance(v, bool) or not isinstance(v, int) for v in value)
+        ):
             raise self.fail(field, "a cell [x, y] of two integers", value)
         x, y = value
         if not (0 <= x < grid_size and 0 <= y < grid_size):
-            raise self.fail(field, f"a cell inside the {grid_size} x {grid_size} grid "
-                                   f"(indices 0..{grid_size - 1})", list(value))
+            raise self.fail(
+                field,
+                f"a cell inside the {grid_size} x {grid_size} grid (indices 0..{grid_size - 1})",
+                list(value),
+            )
         return (x, y)
 
-    def keys(self, mapping: Any, allowed: set[str], field: str, required: set[str] = frozenset()):
+    def keys(self, mapping: Any, allowed: set[str], field: str, required: Collection[str] = frozenset()):
         if not isinstance(mapping, dict):
             raise self.fail(field or "(top level)", "a mapping", mapping)
         for key in mapping:
@@ -180,9 +204,12 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None =
     tau = check.integer(data["tau"], "tau", minimum=1)
     distance = abs(final[0] - start[0]) + abs(final[1] - start[1])
     if distance > tau:
-        raise check.fail("tau", f"at least {distance} slots, the Manhattan distance from start "
-                                f"{list(start)} to final {list(final)} (the UAV could never arrive)",
-                         tau)
+        raise check.fail(
+            "tau",
+            f"at least {distance} slots, the Manhattan distance from start "
+            f"{list(start)} to final {list(final)} (the UAV could never arrive)",
+            tau,
+        )
     initial_aoi = check.integer(data.get("initial_aoi", 1), "initial_aoi", minimum=1)
 
     radio_data = data.get("radio", {})
@@ -190,8 +217,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None =
     radio_values = {}
     for key in _RADIO_KEYS:
         if key in radio_data:
-            radio_values[key] = check.number(radio_data[key], f"radio.{key}",
-                                             positive=key != "noise_dbm")
+            radio_values[key] = check.number(radio_data[key], f"radio.{key}", positive=key != "noise_dbm")
     radio = Radio(**radio_values)
 
     nodes_data = data["nodes"]
@@ -207,8 +233,9 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None =
         cell = check.cell(node_data["cell"], f"{field}.cell", grid_size)
         battery = node_data["battery_quanta"]
         if isinstance(battery, int) and not isinstance(battery, bool) and battery < 0:
-            raise check.fail(f"{field}.battery_quanta", "a battery of 0 quanta or more "
-                                                        "(negative battery)", battery)
+            raise check.fail(
+                f"{field}.battery_quanta", "a battery of 0 quanta or more (negative battery)", battery
+            )
         battery = check.integer(battery, f"{field}.battery_quanta", minimum=0)
         aoi_max = check.integer(node_data.get("aoi_max", 50), f"{field}.aoi_max", minimum=1)
         if initial_aoi > aoi_max:
@@ -222,21 +249,35 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None =
     scenario_name = data.get("name", name if name is not None else Path(source).stem)
     if not isinstance(scenario_name, str) or not scenario_name:
         raise check.fail("name", "a non-empty string", scenario_name)
-    return Scenario(name=scenario_name, grid_size=grid_size, cell_size_m=cell_size_m,
-                    height_m=height_m, start=start, final=final, tau=tau, nodes=tuple(nodes),
-                    radio=radio, initial_aoi=initial_aoi)
+    return Scenario(
+        name=scenario_name,
+        grid_size=grid_size,
+        cell_size_m=cell_size_m,
+        height_m=height_m,
+        start=start,
+        final=final,
+        tau=tau,
+        nodes=tuple(nodes),
+        radio=radio,
+        initial_aoi=initial_aoi,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
-# The paper's scenarios (Section IV and MODEL.md's table)
+# The paper's scenarios (Section IV and docs/model.md's table)
+
 
 def _paper(name: str, cells: list[tuple[int, int]], tau: int, battery_quanta: int) -> Scenario:
     m = len(cells)
     return Scenario(
-        name=name, grid_size=11, cell_size_m=100.0, height_m=100.0, start=(0, 5), final=(10, 5),
+        name=name,
+        grid_size=11,
+        cell_size_m=100.0,
+        height_m=100.0,
+        start=(0, 5),
+        final=(10, 5),
         tau=tau,
-        nodes=tuple(Node(cell=c, battery_quanta=battery_quanta, aoi_max=50, weight=1.0 / m)
-                    for c in cells),
+        nodes=tuple(Node(cell=c, battery_quanta=battery_quanta, aoi_max=50, weight=1.0 / m) for c in cells),
     )
 
 
@@ -251,12 +292,13 @@ def _build_presets() -> dict[str, Scenario]:
     add(_paper("paper-2", [(2, 10), (8, 10)], tau=16, battery_quanta=5))
     three = [(5, 10), (0, 0), (0, 10)]
     for k in range(11):
-        add(_paper(f"paper-3-e{2 ** k}", three, tau=100, battery_quanta=2 ** k))
+        add(_paper(f"paper-3-e{2**k}", three, tau=100, battery_quanta=2**k))
     for tau in range(10, 101, 10):
         add(_paper(f"paper-4-tau{tau}", three, tau=tau, battery_quanta=100))
     for k in range(5):
-        add(_paper(f"paper-5-k{k}", [(5, 6 + k), (4 - k, 4 - k), (6 + k, 4 - k)], tau=100,
-                   battery_quanta=100))
+        add(
+            _paper(f"paper-5-k{k}", [(5, 6 + k), (4 - k, 4 - k), (6 + k, 4 - k)], tau=100, battery_quanta=100)
+        )
     return presets
 
 
@@ -273,8 +315,9 @@ def load_scenario(spec: str | Path | Scenario) -> Scenario:
         return PRESETS[text]
     path = Path(text)
     if not path.exists():
-        raise ScenarioError(f"{text}: not a preset name and no such file "
-                            "(`planner scenarios` lists the presets)")
+        raise ScenarioError(
+            f"{text}: not a preset name and no such file (`planner scenarios` lists the presets)"
+        )
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:

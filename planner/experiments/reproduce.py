@@ -20,9 +20,9 @@ import re
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 FIGURES = ("fig3", "fig4", "fig5a", "fig5b", "fig5c")
 DEFAULT_OUT = Path("reproduce")
@@ -33,8 +33,12 @@ FIG5_STEPS_PER_SLOT = 3_000
 RANDOM_EPISODES = 1_000
 QUICK = {"steps": 1_500, "random_episodes": 20, "seeds": 1}
 # Colours and markers of a policy in every figure.
-STYLE = {"dqn": ("tab:blue", "o", "DQN"), "distance": ("tab:orange", "s", "distance-based"),
-         "random": ("tab:green", "^", "random walk"), "bound": ("black", "", "exact / beam")}
+STYLE = {
+    "dqn": ("tab:blue", "o", "DQN"),
+    "distance": ("tab:orange", "s", "distance-based"),
+    "random": ("tab:green", "^", "random walk"),
+    "bound": ("black", "", "exact / beam"),
+}
 
 
 @dataclass(frozen=True)
@@ -47,22 +51,40 @@ class Figure:
 
 def _paper1(quick: bool) -> dict:
     names = ["paper-1-y5", "paper-1-y10"] if quick else [f"paper-1-y{y}" for y in range(5, 11)]
-    return {"name": "fig3", "scenarios": names, "seeds": QUICK["seeds"] if quick else 5,
-            "policies": ["dqn"], "bound": "exact", "train": _train(quick, None)}
+    return {
+        "name": "fig3",
+        "scenarios": names,
+        "seeds": QUICK["seeds"] if quick else 5,
+        "policies": ["dqn"],
+        "bound": "exact",
+        "train": _train(quick, None),
+    }
 
 
 def _paper2(quick: bool) -> dict:
-    return {"name": "fig4", "scenarios": ["paper-2"], "seeds": QUICK["seeds"] if quick else 5,
-            "policies": ["dqn", "distance"], "bound": "exact", "train": _train(quick, None)}
+    return {
+        "name": "fig4",
+        "scenarios": ["paper-2"],
+        "seeds": QUICK["seeds"] if quick else 5,
+        "policies": ["dqn", "distance"],
+        "bound": "exact",
+        "train": _train(quick, None),
+    }
 
 
 def _family(name: str, family: str, quick_members: list[str]) -> Callable[[bool], dict]:
     def spec(quick: bool) -> dict:
         episodes = QUICK["random_episodes"] if quick else RANDOM_EPISODES
-        return {"name": name, "scenarios": quick_members if quick else [family],
-                "seeds": 1, "policies": ["dqn", "distance", "random"],
-                "episodes": {"random": episodes}, "bound": "auto",
-                "train": _train(quick, FIG5_STEPS_PER_SLOT)}
+        return {
+            "name": name,
+            "scenarios": quick_members if quick else [family],
+            "seeds": 1,
+            "policies": ["dqn", "distance", "random"],
+            "episodes": {"random": episodes},
+            "bound": "auto",
+            "train": _train(quick, FIG5_STEPS_PER_SLOT),
+        }
+
     return spec
 
 
@@ -77,10 +99,13 @@ def _train(quick: bool, steps_per_slot: int | None) -> dict:
 
 # --- rendering --------------------------------------------------------------------------------
 
+
 def _pyplot():
     import matplotlib
+
     matplotlib.use("Agg")  # files only: no display needed
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -92,7 +117,8 @@ def _write_csv(path: Path, header: list[str], rows: list[list]) -> None:
 
 
 def _markdown(header: list[str], rows: list[list]) -> str:
-    from planner.sweep import markdown_table
+    from planner.experiments.sweep import markdown_table
+
     return "\n".join(markdown_table(header, rows)) + "\n"
 
 
@@ -101,7 +127,8 @@ def _g(value: float | None) -> str:
 
 
 def _same(a: float, b: float) -> bool:
-    from planner.train import same_g
+    from planner.learning.train import same_g
+
     return same_g(a, b)
 
 
@@ -117,8 +144,7 @@ def _curve(row: dict) -> list[tuple[int, float, float]]:
     if not row.get("metrics") or not Path(row["metrics"]).exists():
         return []
     with open(row["metrics"], newline="") as f:
-        return [(int(r["env_steps"]), float(r["wall_s"]), float(r["sum_aoi"]))
-                for r in csv.DictReader(f)]
+        return [(int(r["env_steps"]), float(r["wall_s"]), float(r["sum_aoi"])) for r in csv.DictReader(f)]
 
 
 def render_fig3(rows: list[dict], out: Path) -> str:
@@ -127,8 +153,7 @@ def render_fig3(rows: list[dict], out: Path) -> str:
     groups = _by_scenario(rows)
     columns = min(3, len(groups))
     figure_rows = -(-len(groups) // columns)
-    fig, axes = plt.subplots(figure_rows, columns, figsize=(4.2 * columns, 3.2 * figure_rows),
-                             squeeze=False)
+    fig, axes = plt.subplots(figure_rows, columns, figsize=(4.2 * columns, 3.2 * figure_rows), squeeze=False)
     csv_rows, table = [], []
     for ax, (name, group) in zip(axes.flat, groups.items()):
         optimum = group[0]["bound"]
@@ -138,8 +163,16 @@ def render_fig3(rows: list[dict], out: Path) -> str:
             csv_rows += [[name, row["seed"], steps, wall_s, g] for steps, wall_s, g in curve]
             if curve:
                 # greedy G holds from one evaluation to the next: steps, with the evaluations marked
-                ax.plot([c[0] for c in curve], [c[2] for c in curve], lw=1, alpha=0.8,
-                        marker="o", ms=3, drawstyle="steps-post", label=f"seed {row['seed']}")
+                ax.plot(
+                    [c[0] for c in curve],
+                    [c[2] for c in curve],
+                    lw=1,
+                    alpha=0.8,
+                    marker="o",
+                    ms=3,
+                    drawstyle="steps-post",
+                    label=f"seed {row['seed']}",
+                )
             first = next((c for c in curve if _same(c[2], optimum)), None)
             if first is not None:
                 reached_steps.append(first[0])
@@ -148,19 +181,34 @@ def render_fig3(rows: list[dict], out: Path) -> str:
         ax.set(title=name, xlabel="environment steps", ylabel="greedy G")
         ax.set_xlim(left=0)
         ax.legend(fontsize=7)
-        table.append([name, _g(optimum), f"{len(reached_steps)}/{len(group)}",
-                      " ".join(_g(r["sum_aoi"]["dqn"]) for r in group),
-                      _median(reached_steps, "{:.0f}"), _median(reached_seconds, "{:.1f}")])
-    for ax in list(axes.flat)[len(groups):]:
+        table.append(
+            [
+                name,
+                _g(optimum),
+                f"{len(reached_steps)}/{len(group)}",
+                " ".join(_g(r["sum_aoi"]["dqn"]) for r in group),
+                _median(reached_steps, "{:.0f}"),
+                _median(reached_seconds, "{:.1f}"),
+            ]
+        )
+    for ax in list(axes.flat)[len(groups) :]:
         ax.set_visible(False)
     fig.suptitle("Fig. 3: DQN convergence (greedy G of the default preset)")
     fig.tight_layout()
     fig.savefig(out / "fig3.png", dpi=120)
     plt.close(fig)
-    _write_csv(out / "fig3.csv", ["scenario", "seed", "env_steps", "wall_s", "greedy_sum_aoi"],
-               csv_rows)
-    return _markdown(["scenario", "exact optimum", "seeds at the optimum", "G per seed",
-                      "median steps to the optimum", "median seconds to the optimum"], table)
+    _write_csv(out / "fig3.csv", ["scenario", "seed", "env_steps", "wall_s", "greedy_sum_aoi"], csv_rows)
+    return _markdown(
+        [
+            "scenario",
+            "exact optimum",
+            "seeds at the optimum",
+            "G per seed",
+            "median steps to the optimum",
+            "median seconds to the optimum",
+        ],
+        table,
+    )
 
 
 def _median(values: list[float], fmt: str) -> str:
@@ -169,8 +217,8 @@ def _median(values: list[float], fmt: str) -> str:
 
 def render_fig4(rows: list[dict], out: Path) -> str:
     """The best seed's greedy route on the grid: start, final, nodes, and the scheduled updates."""
-    from planner.dqn import DQNPolicy
-    from planner.policies import run_episode
+    from planner.learning.dqn import DQNPolicy
+    from planner.policies.base import run_episode
     from twin.model import MOVES, Model
     from twin.scenario import load_scenario
 
@@ -184,12 +232,25 @@ def render_fig4(rows: list[dict], out: Path) -> str:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 6))
     size = scenario.grid_size
-    ax.set(xlim=(-0.5, size - 0.5), ylim=(-0.5, size - 0.5), aspect="equal",
-           xticks=range(size), yticks=range(size), xlabel="x (cell)", ylabel="y (cell)")
+    ax.set(
+        xlim=(-0.5, size - 0.5),
+        ylim=(-0.5, size - 0.5),
+        aspect="equal",
+        xticks=range(size),
+        yticks=range(size),
+        xlabel="x (cell)",
+        ylabel="y (cell)",
+    )
     ax.grid(True, lw=0.3)
     cells = [s.cell for s in states]
-    ax.plot([c[0] for c in cells], [c[1] for c in cells], "-", color="tab:blue", lw=2,
-            label=f"DQN route (seed {best['seed']}), G = {_g(sum_aoi)}")
+    ax.plot(
+        [c[0] for c in cells],
+        [c[1] for c in cells],
+        "-",
+        color="tab:blue",
+        lw=2,
+        label=f"DQN route (seed {best['seed']}), G = {_g(sum_aoi)}",
+    )
     ax.plot(*scenario.start, "o", color="tab:green", ms=11, label="start L_i")
     ax.plot(*scenario.final, "s", color="tab:red", ms=11, label="final L_f")
     for m, node in enumerate(scenario.nodes, start=1):
@@ -203,8 +264,9 @@ def render_fig4(rows: list[dict], out: Path) -> str:
         if node:
             updates.append([n, f"({x},{y})", node])
             ax.plot(x, y, "*", color="gold", mec="black", ms=16)
-            ax.annotate(f"n={n}: node {node}", (x, y), textcoords="offset points",
-                        xytext=(-10, -16), fontsize=8)
+            ax.annotate(
+                f"n={n}: node {node}", (x, y), textcoords="offset points", xytext=(-10, -16), fontsize=8
+            )
     ax.plot([], [], "*", color="gold", mec="black", ms=12, label="scheduled update")
     ax.legend(fontsize=8, loc="lower left")
     optimum = best["bound"]
@@ -213,13 +275,25 @@ def render_fig4(rows: list[dict], out: Path) -> str:
     fig.savefig(out / "fig4.png", dpi=120)
     plt.close(fig)
     nodes = range(1, scenario.num_nodes + 1)
-    _write_csv(out / "fig4.csv", ["slot", "x", "y", "move", "scheduled_node",
-                                  *[f"aoi_{m}" for m in nodes], *[f"battery_{m}" for m in nodes]],
-               csv_rows)
+    _write_csv(
+        out / "fig4.csv",
+        [
+            "slot",
+            "x",
+            "y",
+            "move",
+            "scheduled_node",
+            *[f"aoi_{m}" for m in nodes],
+            *[f"battery_{m}" for m in nodes],
+        ],
+        csv_rows,
+    )
     at_optimum = sum(_same(r["sum_aoi"]["dqn"], optimum) for r in rows)
-    header = (f"DQN G = {_g(sum_aoi)} (seed {best['seed']}); exact optimum {_g(optimum)}; "
-              f"{at_optimum}/{len(rows)} seeds at the optimum; distance-based "
-              f"{_g(best['sum_aoi'].get('distance'))}.\n\n")
+    header = (
+        f"DQN G = {_g(sum_aoi)} (seed {best['seed']}); exact optimum {_g(optimum)}; "
+        f"{at_optimum}/{len(rows)} seeds at the optimum; distance-based "
+        f"{_g(best['sum_aoi'].get('distance'))}.\n\n"
+    )
     if not updates:
         return header + "The route schedules no update.\n"
     return header + _markdown(["slot", "cell", "scheduled node"], updates)
@@ -231,6 +305,7 @@ _SPREAD = re.compile(r"-k(\d+)$")
 def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
     def x_of(row: dict) -> float:
         from twin.scenario import load_scenario
+
         if axis == "k":
             match = _SPREAD.search(row["scenario"])
             return float(match.group(1)) if match else float("nan")
@@ -241,10 +316,8 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
         plt = _pyplot()
         points = []
         for scenario, group in _by_scenario(rows).items():
-            g = {p: statistics.median(r["sum_aoi"][p] for r in group)
-                 for p in ("dqn", "distance", "random")}
-            points.append((x_of(group[0]), scenario, g, group[0]["bound"],
-                           group[0]["bound_method"]))
+            g = {p: statistics.median(r["sum_aoi"][p] for r in group) for p in ("dqn", "distance", "random")}
+            points.append((x_of(group[0]), scenario, g, group[0]["bound"], group[0]["bound_method"]))
         points.sort()
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         xs = [p[0] for p in points]
@@ -253,8 +326,7 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
             ax.plot(xs, [p[2][policy] for p in points], marker=marker, color=colour, label=text)
         colour, _, _ = STYLE["bound"]
         methods = sorted({p[4] for p in points})
-        ax.plot(xs, [p[3] for p in points], "--", color=colour,
-                label=f"bound ({', '.join(methods)})")
+        ax.plot(xs, [p[3] for p in points], "--", color=colour, label=f"bound ({', '.join(methods)})")
         if log:
             ax.set_xscale("log", base=2)
         ax.set(xlabel=label, ylabel="G (weighted sum AoI)")
@@ -263,15 +335,37 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
         fig.tight_layout()
         fig.savefig(out / f"{name}.png", dpi=120)
         plt.close(fig)
-        header = [axis, "scenario", "DQN", "distance", "random", "bound", "bound method",
-                  "DQN below distance", "DQN below random", "DQN gap to bound"]
+        header = [
+            axis,
+            "scenario",
+            "DQN",
+            "distance",
+            "random",
+            "bound",
+            "bound method",
+            "DQN below distance",
+            "DQN below random",
+            "DQN gap to bound",
+        ]
         table = []
         for x, scenario, g, bound, method in points:
-            table.append([f"{x:g}", scenario, _g(g["dqn"]), _g(g["distance"]), _g(g["random"]),
-                          _g(bound), method, _percent(g["dqn"], g["distance"]),
-                          _percent(g["dqn"], g["random"]), _gap(g["dqn"], bound)])
+            table.append(
+                [
+                    f"{x:g}",
+                    scenario,
+                    _g(g["dqn"]),
+                    _g(g["distance"]),
+                    _g(g["random"]),
+                    _g(bound),
+                    method,
+                    _percent(g["dqn"], g["distance"]),
+                    _percent(g["dqn"], g["random"]),
+                    _gap(g["dqn"], bound),
+                ]
+            )
         _write_csv(out / f"{name}.csv", header, table)
         return _markdown(header, table)
+
     return render
 
 
@@ -288,27 +382,41 @@ def _gap(ours: float, bound: float | None) -> str:
 FIGURE_TABLE: dict[str, Figure] = {
     "fig3": Figure("fig3", "Fig. 3: convergence on scenario 1", _paper1, render_fig3),
     "fig4": Figure("fig4", "Fig. 4: the paper-2 route", _paper2, render_fig4),
-    "fig5a": Figure("fig5a", "Fig. 5a: G against e_max (scenario 3)",
-                    _family("fig5a", "paper-3-*", ["paper-3-e1", "paper-3-e1024"]),
-                    _family_renderer("fig5a", "e_max", "e_max (battery quanta)", log=True)),
-    "fig5b": Figure("fig5b", "Fig. 5b: G against tau (scenario 4)",
-                    _family("fig5b", "paper-4-*", ["paper-4-tau10", "paper-4-tau20"]),
-                    _family_renderer("fig5b", "tau", "tau (slots)", log=False)),
-    "fig5c": Figure("fig5c", "Fig. 5c: G against the spread k (scenario 5)",
-                    _family("fig5c", "paper-5-*", ["paper-5-k0", "paper-5-k4"]),
-                    _family_renderer("fig5c", "k", "spread k (cells)", log=False)),
+    "fig5a": Figure(
+        "fig5a",
+        "Fig. 5a: G against e_max (scenario 3)",
+        _family("fig5a", "paper-3-*", ["paper-3-e1", "paper-3-e1024"]),
+        _family_renderer("fig5a", "e_max", "e_max (battery quanta)", log=True),
+    ),
+    "fig5b": Figure(
+        "fig5b",
+        "Fig. 5b: G against tau (scenario 4)",
+        _family("fig5b", "paper-4-*", ["paper-4-tau10", "paper-4-tau20"]),
+        _family_renderer("fig5b", "tau", "tau (slots)", log=False),
+    ),
+    "fig5c": Figure(
+        "fig5c",
+        "Fig. 5c: G against the spread k (scenario 5)",
+        _family("fig5c", "paper-5-*", ["paper-5-k0", "paper-5-k4"]),
+        _family_renderer("fig5c", "k", "spread k (cells)", log=False),
+    ),
 }
 
 
-def reproduce(figures: list[str], out: str | Path = DEFAULT_OUT, quick: bool = False,
-              workers: int = 1, ray_address: str | None = None, progress: bool = True
-              ) -> dict[str, float]:
+def reproduce(
+    figures: list[str],
+    out: str | Path = DEFAULT_OUT,
+    quick: bool = False,
+    workers: int = 1,
+    ray_address: str | None = None,
+    progress: bool = True,
+) -> dict[str, float]:
     """Run and render `figures` into `out`; returns the wall seconds of each figure.
 
     Writes OUT/FIGURE.png, .csv and .md per figure and OUT/README.md with every table; the sweeps
     live in OUT/sweeps/FIGURE/ and a rerun with the same settings resumes them.
     """
-    from planner.sweep import read_results, run_sweep, spec_from_dict
+    from planner.experiments.sweep import read_results, run_sweep, spec_from_dict
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -321,8 +429,7 @@ def reproduce(figures: list[str], out: str | Path = DEFAULT_OUT, quick: bool = F
         resume = (sweep_dir / "sweep.db").exists()  # the sweep refuses one of other settings
         if progress:
             print(f"planner: {figure.title}", flush=True)
-        run_sweep(spec, sweep_dir, workers=workers, ray_address=ray_address, resume=resume,
-                  progress=progress)
+        run_sweep(spec, sweep_dir, workers=workers, ray_address=ray_address, resume=resume, progress=progress)
         rows = [r for r in read_results(sweep_dir) if r["status"] == "done"]
         markdown = figure.render(rows, out)
         (out / f"{name}.md").write_text(f"## {figure.title}\n\n{markdown}")
@@ -342,12 +449,12 @@ def _write_index(out: Path) -> None:
 
 
 def cmd_reproduce(args) -> int:
-    from planner.sweep import SweepInterrupted, default_workers
+    from planner.experiments.sweep import SweepInterrupted, default_workers
+
     figures = list(FIGURES) if args.figure == "all" else [args.figure]
     workers = args.workers or (1 if args.ray else default_workers())
     try:
-        seconds = reproduce(figures, args.out, quick=args.quick, workers=workers,
-                            ray_address=args.ray)
+        seconds = reproduce(figures, args.out, quick=args.quick, workers=workers, ray_address=args.ray)
     except SweepInterrupted as exc:
         print(f"planner: {exc}; the same `planner reproduce` command resumes", file=sys.stderr)
         return 130

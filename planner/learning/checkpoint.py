@@ -20,7 +20,7 @@ from twin.scenario import Scenario
 
 FORMAT = "uav-aoi-planner/dqn-checkpoint"
 FORMAT_VERSION = 1
-SHIPPED_DIR = Path(__file__).parent / "models"
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "models"  # planner/models
 
 
 class CheckpointError(ValueError):
@@ -42,11 +42,9 @@ def save_checkpoint(path: str | Path, state_dict: dict, metadata: dict) -> Path:
     """Write `path` (.pt, the tensors) and its .json metadata; returns the .pt path."""
     path = Path(path).with_suffix(".pt")
     path.parent.mkdir(parents=True, exist_ok=True)
-    body = {"format": FORMAT, "format_version": FORMAT_VERSION, "obs_version": OBS_VERSION,
-            **metadata}
+    body = {"format": FORMAT, "format_version": FORMAT_VERSION, "obs_version": OBS_VERSION, **metadata}
     _replace_atomically(path, lambda p: torch.save(state_dict, p))
-    _replace_atomically(metadata_path(path),
-                        lambda p: p.write_text(json.dumps(body, indent=2) + "\n"))
+    _replace_atomically(metadata_path(path), lambda p: p.write_text(json.dumps(body, indent=2) + "\n"))
     return path
 
 
@@ -70,13 +68,17 @@ def load_metadata(path: str | Path) -> dict:
     if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
         raise CheckpointError(f"{meta_file}: not a DQN checkpoint of this planner")
     if metadata.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{meta_file}: checkpoint format version "
-                              f"{metadata.get('format_version')}, this planner reads "
-                              f"{FORMAT_VERSION}")
+        raise CheckpointError(
+            f"{meta_file}: checkpoint format version "
+            f"{metadata.get('format_version')}, this planner reads "
+            f"{FORMAT_VERSION}"
+        )
     if metadata.get("obs_version") != OBS_VERSION:
-        raise CheckpointError(f"{meta_file}: trained on observation encoding version "
-                              f"{metadata.get('obs_version')}, this planner uses {OBS_VERSION}; "
-                              "retrain it")
+        raise CheckpointError(
+            f"{meta_file}: trained on observation encoding version "
+            f"{metadata.get('obs_version')}, this planner uses {OBS_VERSION}; "
+            "retrain it"
+        )
     metadata["path"] = str(path)
     return metadata
 
@@ -108,10 +110,14 @@ def check_scenario(metadata: dict, scenario: Scenario, path: str | Path) -> None
         return
     trained = metadata.get("scenario", "?")
     if trained == scenario.name:
-        raise CheckpointError(f"{path}: trained for a scenario named {trained!r} with other "
-                              "numbers than this one (content hash differs); retrain it")
-    raise CheckpointError(f"{path}: trained for scenario {trained!r}, not {scenario.name!r}; "
-                          f"train one with `planner train {scenario.name}`")
+        raise CheckpointError(
+            f"{path}: trained for a scenario named {trained!r} with other "
+            "numbers than this one (content hash differs); retrain it"
+        )
+    raise CheckpointError(
+        f"{path}: trained for scenario {trained!r}, not {scenario.name!r}; "
+        f"train one with `planner train {scenario.name}`"
+    )
 
 
 def copy_checkpoint(source: str | Path, destination: str | Path) -> Path:
@@ -131,6 +137,8 @@ def shipped_path(scenario_name: str) -> Path:
     if path.exists():
         return path
     shipped = sorted(p.stem for p in SHIPPED_DIR.glob("*.pt"))
-    raise CheckpointError(f"no shipped DQN model for scenario {scenario_name!r} (shipped: "
-                          f"{', '.join(shipped) or 'none'}); train one with `planner train "
-                          f"{scenario_name}` and use --policy dqn:PATH")
+    raise CheckpointError(
+        f"no shipped DQN model for scenario {scenario_name!r} (shipped: "
+        f"{', '.join(shipped) or 'none'}); train one with `planner train "
+        f"{scenario_name}` and use --policy dqn:PATH"
+    )

@@ -8,7 +8,7 @@ epsilon-greedy exploration, a target network) come Double DQN, n-step targets th
 exploring action, and action masking wherever an action is chosen: the exploring action, the
 greedy action, and the min over next actions in the target.
 
-`DQNConfig` holds the hyperparameters (named sets in `planner/presets.py`), `td_target` and
+`DQNConfig` holds the hyperparameters (named sets in `planner/learning/presets.py`), `td_target` and
 `Learner.update` are the learner's core, `DQNPolicy` plays a trained network in the twin.
 """
 
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from planner.checkpoint import CheckpointError, check_scenario, load_checkpoint, shipped_path
+from planner.learning.checkpoint import CheckpointError, check_scenario, load_checkpoint, shipped_path
 from twin.env import encode_observation, observation_space
 from twin.model import Model, State
 from twin.scenario import Scenario, load_scenario
@@ -30,7 +30,7 @@ from twin.scenario import Scenario, load_scenario
 
 @dataclass(frozen=True)
 class DQNConfig:
-    """Hyperparameters of one training run; `planner/presets.py` names the tested sets."""
+    """Hyperparameters of one training run; `planner/learning/presets.py` names the tested sets."""
 
     total_steps: int = 200_000
     """environment steps (transitions) of the whole run"""
@@ -128,8 +128,7 @@ class QNetwork(nn.Module):
 
 
 def build_network(model: Model, config: DQNConfig) -> QNetwork:
-    return QNetwork(observation_scale(model, config.normalize_obs), model.num_actions,
-                    config.hidden_sizes)
+    return QNetwork(observation_scale(model, config.normalize_obs), model.num_actions, config.hidden_sizes)
 
 
 def masked_argmin(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -137,9 +136,16 @@ def masked_argmin(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return q.masked_fill(~mask, torch.inf).argmin(dim=1)
 
 
-def td_target(online: QNetwork, target: QNetwork, costs: torch.Tensor, next_obs: torch.Tensor,
-              next_mask: torch.Tensor, dones: torch.Tensor, gamma: float | torch.Tensor,
-              double_dqn: bool = True) -> torch.Tensor:
+def td_target(
+    online: QNetwork,
+    target: QNetwork,
+    costs: torch.Tensor,
+    next_obs: torch.Tensor,
+    next_mask: torch.Tensor,
+    dones: torch.Tensor,
+    gamma: float | torch.Tensor,
+    double_dqn: bool = True,
+) -> torch.Tensor:
     """Bellman target of cost minimisation: c + gamma * min over feasible a' of Q(s', a').
 
     Double DQN: a' is the online network's feasible argmin, valued by the target network; plain
@@ -181,7 +187,7 @@ class ReplayMemory:
         end = self.position + k
         if end <= self.capacity:
             for name, value in zip(self._FIELDS, transitions):
-                getattr(self, name)[self.position:end] = value
+                getattr(self, name)[self.position : end] = value
         else:
             index = torch.arange(self.position, end, device=self.obs.device) % self.capacity
             for name, value in zip(self._FIELDS, transitions):
@@ -190,20 +196,23 @@ class ReplayMemory:
         self.size = min(self.size + k, self.capacity)
 
     def sample(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
-        index = torch.randint(0, self.size, (batch_size,), generator=generator,
-                              device=self.obs.device)
+        index = torch.randint(0, self.size, (batch_size,), generator=generator, device=self.obs.device)
         return tuple(getattr(self, name)[index] for name in self._FIELDS)
 
     def state_dict(self) -> dict:
         """The filled part and the ring position, loadable with weights_only=True."""
-        return {**{name: getattr(self, name)[: self.size].cpu() for name in self._FIELDS},
-                "position": self.position, "size": self.size}
+        return {
+            **{name: getattr(self, name)[: self.size].cpu() for name in self._FIELDS},
+            "position": self.position,
+            "size": self.size,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         size = int(state["size"])
         if size > self.capacity:
-            raise CheckpointError(f"the replay memory holds {size} transitions, more than "
-                                  f"buffer_size = {self.capacity}")
+            raise CheckpointError(
+                f"the replay memory holds {size} transitions, more than buffer_size = {self.capacity}"
+            )
         for name in self._FIELDS:
             getattr(self, name)[:size] = state[name]
         self.size = size
@@ -232,8 +241,9 @@ class NStepWindow:
         total, done = total.clone(), done.clone()
         discount = torch.full_like(total, self.gamma)
         summing = done == 0
-        for _, _, step_explored, step_costs, step_next_obs, step_next_mask, step_dones in \
-                list(self.steps)[1:]:
+        for _, _, step_explored, step_costs, step_next_obs, step_next_mask, step_dones in list(self.steps)[
+            1:
+        ]:
             if self.greedy_only:
                 summing &= ~step_explored
             total += torch.where(summing, discount * step_costs, 0.0)
@@ -253,25 +263,25 @@ def default_device() -> torch.device:
 class Learner:
     """Online and target Q-networks, their optimiser and the replay memory of one scenario."""
 
-    def __init__(self, model: Model, config: DQNConfig, seed: int,
-                 device: torch.device | None = None):
+    def __init__(self, model: Model, config: DQNConfig, seed: int, device: torch.device | None = None):
         self.config = config
         self.device = device or default_device()
         torch.manual_seed(seed)
         self.online = build_network(model, config).to(self.device)
         self.target = copy.deepcopy(self.online)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate,
-                                          fused=True)  # one kernel for all parameters
-        self.memory = ReplayMemory(config.buffer_size, len(self.online.obs_scale),
-                                   model.num_actions, self.device)
+        self.optimizer = torch.optim.Adam(
+            self.online.parameters(), lr=config.learning_rate, fused=True
+        )  # one kernel for all parameters
+        self.memory = ReplayMemory(
+            config.buffer_size, len(self.online.obs_scale), model.num_actions, self.device
+        )
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
         self.cost_unit = cost_unit(model, config)
         self.window = NStepWindow(config.n_step, config.gamma, config.n_step_greedy_only)
         self.gradient_steps = 0
 
-    def act(self, obs: torch.Tensor, mask: torch.Tensor, epsilon: float
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+    def act(self, obs: torch.Tensor, mask: torch.Tensor, epsilon: float) -> tuple[torch.Tensor, torch.Tensor]:
         """epsilon-greedy over A(s(n)): a uniform feasible action with probability epsilon.
 
         Returns the actions and whether each differs from the greedy one (it explored).
@@ -294,9 +304,9 @@ class Learner:
         """One gradient step on a sampled batch; returns the loss (a detached scalar tensor)."""
         c = self.config
         obs, actions, costs, next_obs, next_mask, dones, discounts = self.memory.sample(
-            c.batch_size, self.generator)
-        td = td_target(self.online, self.target, costs, next_obs, next_mask, dones, discounts,
-                       c.double_dqn)
+            c.batch_size, self.generator
+        )
+        td = td_target(self.online, self.target, costs, next_obs, next_mask, dones, discounts, c.double_dqn)
         q = self.online(obs).gather(1, actions[:, None]).squeeze(1)
         loss = nn.functional.smooth_l1_loss(q, td) if c.huber else nn.functional.mse_loss(q, td)
         self.optimizer.zero_grad()
@@ -317,9 +327,14 @@ class Learner:
 
     def state_dict(self) -> dict:
         """Everything training needs to go on, loadable with weights_only=True."""
-        return {"online": self.online.state_dict(), "target": self.target.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "memory": self.memory.state_dict(),
-                "generator": self.generator.get_state(), "gradient_steps": self.gradient_steps}
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "memory": self.memory.state_dict(),
+            "generator": self.generator.get_state(),
+            "gradient_steps": self.gradient_steps,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.online.load_state_dict(state["online"])
@@ -369,13 +384,15 @@ class DQNPolicy:
             check_scenario(metadata, scenario, metadata["path"])
         config = DQNConfig.from_json(metadata["config"])
         try:
-            network = QNetwork(state_dict["obs_scale"].numpy(), int(metadata["num_actions"]),
-                               config.hidden_sizes)
+            network = QNetwork(
+                state_dict["obs_scale"].numpy(), int(metadata["num_actions"]), config.hidden_sizes
+            )
             network.load_state_dict(state_dict)
         except (KeyError, RuntimeError) as exc:
             reason = str(exc).strip().splitlines()[0]
-            raise CheckpointError(f"{metadata['path']}: the weights do not fit the network its "
-                                  f"metadata describes ({reason})") from None
+            raise CheckpointError(
+                f"{metadata['path']}: the weights do not fit the network its metadata describes ({reason})"
+            ) from None
         return cls(network, metadata)
 
     def reset(self, model: Model, seed: int | None = None) -> None:
@@ -397,6 +414,6 @@ def make_dqn_policy(spec: str, scenario: Scenario) -> DQNPolicy:
     if spec == "dqn":
         return load_shipped(scenario)
     prefix = "dqn:"
-    if not spec.startswith(prefix) or not spec[len(prefix):]:
+    if not spec.startswith(prefix) or not spec[len(prefix) :]:
         raise CheckpointError(f"policy {spec!r}: expected 'dqn' or 'dqn:PATH' to a checkpoint")
-    return DQNPolicy.from_checkpoint(spec[len(prefix):], scenario)
+    return DQNPolicy.from_checkpoint(spec[len(prefix) :], scenario)

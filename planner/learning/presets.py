@@ -1,6 +1,6 @@
 """Named DQN hyperparameter sets for `planner train --preset NAME`.
 
-- `paper`: the authors' settings (MODEL.md, "The paper's learner"), for side-by-side comparison:
+- `paper`: the authors' settings (docs/model.md, "The paper's learner"), for side-by-side comparison:
   one hidden layer of 200, Adam 1e-3, batch 200, epsilon 0.1 fixed, the target network updated
   every step, 1000 random steps first, one gradient step per environment step, one environment,
   raw observations and costs, plain DQN (the authors' agent), Huber loss (TF-Agents' default).
@@ -18,22 +18,56 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from planner.dqn import DQNConfig
+from planner.learning.dqn import DQNConfig
 from twin.scenario import Scenario
 
 PAPER = DQNConfig(
-    total_steps=500_000, num_envs=1, hidden_sizes=(200,), learning_rate=1e-3, batch_size=200,
-    buffer_size=2_000_000, learning_starts=1_000, env_steps_per_gradient_step=1, gamma=1.0,
-    n_step=1, epsilon_start=0.1, epsilon_end=0.1, exploration_fraction=0.0, target_update_interval=1,
-    target_tau=1.0, double_dqn=False, normalize_obs=False, normalize_cost=False, huber=True,
-    max_grad_norm=0.0, eval_interval=1_000)
+    total_steps=500_000,
+    num_envs=1,
+    hidden_sizes=(200,),
+    learning_rate=1e-3,
+    batch_size=200,
+    buffer_size=2_000_000,
+    learning_starts=1_000,
+    env_steps_per_gradient_step=1,
+    gamma=1.0,
+    n_step=1,
+    epsilon_start=0.1,
+    epsilon_end=0.1,
+    exploration_fraction=0.0,
+    target_update_interval=1,
+    target_tau=1.0,
+    double_dqn=False,
+    normalize_obs=False,
+    normalize_cost=False,
+    huber=True,
+    max_grad_norm=0.0,
+    eval_interval=1_000,
+)
 
 DEFAULT = DQNConfig(
-    num_envs=64, hidden_sizes=(200,), learning_rate=3e-3, batch_size=200, buffer_size=100_000,
-    learning_starts=1_000, env_steps_per_gradient_step=8, gamma=1.0, n_step=3,
-    n_step_greedy_only=True, epsilon_start=0.1, epsilon_end=0.1, exploration_fraction=0.0,
-    target_update_interval=1, target_tau=0.03, double_dqn=True, normalize_obs=True,
-    normalize_cost=True, huber=True, max_grad_norm=10.0, eval_interval=4_000)
+    num_envs=64,
+    hidden_sizes=(200,),
+    learning_rate=3e-3,
+    batch_size=200,
+    buffer_size=100_000,
+    learning_starts=1_000,
+    env_steps_per_gradient_step=8,
+    gamma=1.0,
+    n_step=3,
+    n_step_greedy_only=True,
+    epsilon_start=0.1,
+    epsilon_end=0.1,
+    exploration_fraction=0.0,
+    target_update_interval=1,
+    target_tau=0.03,
+    double_dqn=True,
+    normalize_obs=True,
+    normalize_cost=True,
+    huber=True,
+    max_grad_norm=10.0,
+    eval_interval=4_000,
+)
 # The default run scales with the horizon tau: its length, its replay memory (short horizons learn
 # from fresher transitions) and its exploration (about five exploring actions per episode: a
 # short horizon needs several deviations in one episode to find a better schedule, a long one is
@@ -66,6 +100,10 @@ def preset_config(name: str, scenario: Scenario) -> DQNConfig:
         total_steps, buffer_size = paper_steps(scenario)
         return replace(config, total_steps=total_steps, buffer_size=buffer_size)
     epsilon = min(DEFAULT_MAX_EPSILON, DEFAULT_EXPLORING_ACTIONS_PER_EPISODE / scenario.tau)
-    return replace(config, total_steps=DEFAULT_STEPS_PER_SLOT * scenario.tau,
-                   buffer_size=max(DEFAULT_MIN_BUFFER, DEFAULT_BUFFER_PER_SLOT * scenario.tau),
-                   epsilon_start=epsilon, epsilon_end=epsilon)
+    return replace(
+        config,
+        total_steps=DEFAULT_STEPS_PER_SLOT * scenario.tau,
+        buffer_size=max(DEFAULT_MIN_BUFFER, DEFAULT_BUFFER_PER_SLOT * scenario.tau),
+        epsilon_start=epsilon,
+        epsilon_end=epsilon,
+    )

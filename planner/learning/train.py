@@ -26,18 +26,35 @@ from pathlib import Path
 
 import torch
 
-from planner.checkpoint import (SHIPPED_DIR, CheckpointError, check_scenario, copy_checkpoint,
-                                load_checkpoint, load_metadata, save_checkpoint)
-from planner.dqn import DQNConfig, Learner, greedy_episode
-from planner.presets import preset_config
-from planner.train_args import add_train_arguments  # noqa: F401 (cmd_train's parser, for tests)
+from planner.learning.checkpoint import (
+    SHIPPED_DIR,
+    CheckpointError,
+    check_scenario,
+    copy_checkpoint,
+    load_checkpoint,
+    load_metadata,
+    save_checkpoint,
+)
+from planner.learning.dqn import DQNConfig, Learner, greedy_episode
+from planner.learning.presets import preset_config
+from planner.learning.train_args import add_train_arguments  # noqa: F401 (cmd_train's parser, for tests)
 from twin.batched import BatchedAoIEnv
 from twin.model import Model
 from twin.scenario import Scenario, load_scenario
 
 RUNS_DIR = Path("runs")
-METRICS_FIELDS = ("env_steps", "gradient_steps", "wall_s", "epsilon", "loss", "sum_aoi",
-                  "best_sum_aoi", "bound", "env_steps_per_s", "gradient_steps_per_s")
+METRICS_FIELDS = (
+    "env_steps",
+    "gradient_steps",
+    "wall_s",
+    "epsilon",
+    "loss",
+    "sum_aoi",
+    "best_sum_aoi",
+    "bound",
+    "env_steps_per_s",
+    "gradient_steps_per_s",
+)
 # Two G values closer than this (relative) are the same sum of lambda-weighted integers.
 SAME_G_RTOL = 1e-9
 EXACT_BOUND_TIME_LIMIT_S = 5.0
@@ -61,10 +78,12 @@ class TrainResult:
     interrupted: bool
 
 
-def best_known_bound(model: Model, time_limit_s: float = EXACT_BOUND_TIME_LIMIT_S
-                     ) -> tuple[float | None, bool]:
+def best_known_bound(
+    model: Model, time_limit_s: float = EXACT_BOUND_TIME_LIMIT_S
+) -> tuple[float | None, bool]:
     """(G, proven optimal): the exact optimum if found in time, else the beam search's G."""
-    from planner.solver import solve_best_known
+    from planner.search.solver import solve_best_known
+
     solution = solve_best_known(model, time_limit_s)
     return solution.sum_aoi, solution.optimal
 
@@ -90,8 +109,7 @@ def default_out_dir(scenario: Scenario, preset: str, seed: int, resume: bool) ->
     if resume:
         runs = sorted(RUNS_DIR.glob(f"{stem}__*"))
         if not runs:
-            raise CheckpointError(f"nothing to resume: no run folder {RUNS_DIR / stem}__*; "
-                                  "pass --out DIR")
+            raise CheckpointError(f"nothing to resume: no run folder {RUNS_DIR / stem}__*; pass --out DIR")
         return runs[-1]
     return RUNS_DIR / f"{stem}__{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -99,8 +117,15 @@ def default_out_dir(scenario: Scenario, preset: str, seed: int, resume: bool) ->
 class _Run:
     """The mutable state of one training run, with its files."""
 
-    def __init__(self, model: Model, config: DQNConfig, preset: str, seed: int, out_dir: Path,
-                 bound: tuple[float | None, bool]):
+    def __init__(
+        self,
+        model: Model,
+        config: DQNConfig,
+        preset: str,
+        seed: int,
+        out_dir: Path,
+        bound: tuple[float | None, bool],
+    ):
         self.model, self.config, self.preset, self.seed = model, config, preset, seed
         self.out_dir = out_dir
         self.bound, self.bound_optimal = bound
@@ -115,24 +140,40 @@ class _Run:
 
     def metadata(self, steps: int, sum_aoi: float) -> dict:
         s = self.model.scenario
-        return {"scenario": s.name, "scenario_hash": s.content_hash(), "scenario_yaml": s.to_yaml(),
-                "preset": self.preset, "seed": self.seed, "config": self.config.to_json(),
-                "num_actions": self.model.num_actions, "env_steps": steps,
-                "gradient_steps": self.learner.gradient_steps, "sum_aoi": sum_aoi,
-                "bound": self.bound, "bound_optimal": self.bound_optimal,
-                "train_seconds": self.train_seconds, "seconds_to_bound": self.seconds_to_bound}
+        return {
+            "scenario": s.name,
+            "scenario_hash": s.content_hash(),
+            "scenario_yaml": s.to_yaml(),
+            "preset": self.preset,
+            "seed": self.seed,
+            "config": self.config.to_json(),
+            "num_actions": self.model.num_actions,
+            "env_steps": steps,
+            "gradient_steps": self.learner.gradient_steps,
+            "sum_aoi": sum_aoi,
+            "bound": self.bound,
+            "bound_optimal": self.bound_optimal,
+            "train_seconds": self.train_seconds,
+            "seconds_to_bound": self.seconds_to_bound,
+        }
 
     def save(self) -> None:
         if self.best_weights is not None:
-            save_checkpoint(self.out_dir / "dqn.pt", self.best_weights,
-                            self.metadata(self.best_steps, self.best_sum_aoi))
-        state = {"learner": self.learner.state_dict(), "env_steps": self.env_steps,
-                 "best_steps": self.best_steps}
+            save_checkpoint(
+                self.out_dir / "dqn.pt", self.best_weights, self.metadata(self.best_steps, self.best_sum_aoi)
+            )
+        state = {
+            "learner": self.learner.state_dict(),
+            "env_steps": self.env_steps,
+            "best_steps": self.best_steps,
+        }
         if self.best_weights is not None:
             state["best_weights"] = self.best_weights
-        save_checkpoint(self.out_dir / "resume.pt", state,
-                        {**self.metadata(self.env_steps, self.best_sum_aoi),
-                         "best_sum_aoi": self.best_sum_aoi})
+        save_checkpoint(
+            self.out_dir / "resume.pt",
+            state,
+            {**self.metadata(self.env_steps, self.best_sum_aoi), "best_sum_aoi": self.best_sum_aoi},
+        )
 
     def restore(self) -> None:
         path = self.out_dir / "resume.pt"
@@ -142,8 +183,7 @@ class _Run:
             self.learner.load_state_dict(state["learner"])
         except (KeyError, RuntimeError, ValueError) as exc:
             reason = str(exc).strip().splitlines()[0]
-            raise CheckpointError(f"{path}: does not fit this run's hyperparameters "
-                                  f"({reason})") from None
+            raise CheckpointError(f"{path}: does not fit this run's hyperparameters ({reason})") from None
         self.env_steps = int(state["env_steps"])
         self.best_steps = int(state["best_steps"])
         self.best_weights = state.get("best_weights")
@@ -156,21 +196,25 @@ class _Run:
         sum_aoi, _ = greedy_episode(self.learner.online, self.model)
         if sum_aoi < self.best_sum_aoi and not same_g(sum_aoi, self.best_sum_aoi):
             self.best_sum_aoi = sum_aoi
-            self.best_weights = {k: v.detach().cpu().clone()
-                                 for k, v in self.learner.online.state_dict().items()}
+            self.best_weights = {
+                k: v.detach().cpu().clone() for k, v in self.learner.online.state_dict().items()
+            }
             self.best_steps = self.env_steps
-        if (self.seconds_to_bound is None and self.bound is not None
-                and (same_g(sum_aoi, self.bound) or sum_aoi < self.bound)):
+        if (
+            self.seconds_to_bound is None
+            and self.bound is not None
+            and (same_g(sum_aoi, self.bound) or sum_aoi < self.bound)
+        ):
             self.seconds_to_bound = self.train_seconds
         return sum_aoi
 
     def at_optimum(self) -> bool:
-        return (self.config.stop_at_optimum and self.bound_optimal
-                and same_g(self.best_sum_aoi, self.bound))
+        return self.config.stop_at_optimum and self.bound_optimal and same_g(self.best_sum_aoi, self.bound)
 
 
-def resolve_config(preset: str, scenario: Scenario, steps: int | None,
-                   config: DQNConfig | None = None) -> DQNConfig:
+def resolve_config(
+    preset: str, scenario: Scenario, steps: int | None, config: DQNConfig | None = None
+) -> DQNConfig:
     """The preset's hyperparameters for `scenario` (or `config`), with `steps` if given."""
     if config is None:
         config = preset_config(preset, scenario)
@@ -186,18 +230,30 @@ def resumed_config(out: Path, preset: str, steps: int | None) -> tuple[DQNConfig
         raise CheckpointError(f"nothing to resume in {out}: no resume.pt")
     metadata = load_metadata(path)
     if metadata.get("preset") != preset:
-        raise CheckpointError(f"{path}: the run was started with --preset {metadata.get('preset')}, "
-                              f"not {preset}; resume it with --preset {metadata.get('preset')}")
+        raise CheckpointError(
+            f"{path}: the run was started with --preset {metadata.get('preset')}, "
+            f"not {preset}; resume it with --preset {metadata.get('preset')}"
+        )
     config = DQNConfig.from_json(metadata["config"])
     if steps is not None:
         config = replace(config, total_steps=steps)
     return config, (metadata.get("bound"), bool(metadata.get("bound_optimal")))
 
 
-def train(scenario: str | Scenario, preset: str = "default", steps: int | None = None, seed: int = 0,
-          out_dir: str | Path | None = None, resume: bool = False, progress: bool = True, *,
-          config: DQNConfig | None = None, bound: tuple[float | None, bool] | None = None,
-          rrd: str | Path | None = None, spawn: bool = False) -> TrainResult:
+def train(
+    scenario: str | Scenario,
+    preset: str = "default",
+    steps: int | None = None,
+    seed: int = 0,
+    out_dir: str | Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    *,
+    config: DQNConfig | None = None,
+    bound: tuple[float | None, bool] | None = None,
+    rrd: str | Path | None = None,
+    spawn: bool = False,
+) -> TrainResult:
     """Train a DQN on `scenario` for `steps` environment steps in all (default: the preset's).
 
     `config` replaces the preset's hyperparameters; `bound` is the best known (G, proven optimal),
@@ -221,9 +277,11 @@ def train(scenario: str | Scenario, preset: str = "default", steps: int | None =
     out.mkdir(parents=True, exist_ok=True)
     recorder = None
     if rrd is not None or spawn:
-        from planner.recorder import Recorder
-        recorder = Recorder(model, path=rrd, spawn=spawn, policy=f"dqn ({preset})",
-                            checkpoint=str(out / "dqn.pt"))
+        from planner.recording.recorder import Recorder
+
+        recorder = Recorder(
+            model, path=rrd, spawn=spawn, policy=f"dqn ({preset})", checkpoint=str(out / "dqn.pt")
+        )
     try:
         with _interrupt_flag() as interrupt:
             _loop(run, progress, interrupt, recorder)
@@ -232,13 +290,20 @@ def train(scenario: str | Scenario, preset: str = "default", steps: int | None =
         if recorder is not None:
             recorder.close()
     seconds = max(run.train_seconds, 1e-9)
-    return TrainResult(out_dir=out, checkpoint=out / "dqn.pt", sum_aoi=run.best_sum_aoi,
-                       bound=run.bound, bound_optimal=run.bound_optimal, env_steps=run.env_steps,
-                       gradient_steps=run.learner.gradient_steps, train_seconds=run.train_seconds,
-                       seconds_to_bound=run.seconds_to_bound,
-                       env_steps_per_s=run.env_steps / seconds,
-                       gradient_steps_per_s=run.learner.gradient_steps / seconds,
-                       interrupted=interrupt.is_set())
+    return TrainResult(
+        out_dir=out,
+        checkpoint=out / "dqn.pt",
+        sum_aoi=run.best_sum_aoi,
+        bound=run.bound,
+        bound_optimal=run.bound_optimal,
+        env_steps=run.env_steps,
+        gradient_steps=run.learner.gradient_steps,
+        train_seconds=run.train_seconds,
+        seconds_to_bound=run.seconds_to_bound,
+        env_steps_per_s=run.env_steps / seconds,
+        gradient_steps_per_s=run.learner.gradient_steps / seconds,
+        interrupted=interrupt.is_set(),
+    )
 
 
 @contextlib.contextmanager
@@ -275,15 +340,22 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
     next_checkpoint = run.env_steps + config.checkpoint_interval
 
     from tqdm import tqdm
-    bar = tqdm(total=config.total_steps, initial=run.env_steps, unit="step", dynamic_ncols=True,
-               desc=f"train {model.scenario.name}", disable=not progress or None, leave=False)
+
+    bar = tqdm(
+        total=config.total_steps,
+        initial=run.env_steps,
+        unit="step",
+        dynamic_ncols=True,
+        desc=f"train {model.scenario.name}",
+        disable=not progress or None,
+        leave=False,
+    )
     with open(metrics_path, "a", newline="") as metrics_file:
         metrics = csv.writer(metrics_file)
         if new_metrics:
             metrics.writerow(METRICS_FIELDS)
         started = time.perf_counter() - run.train_seconds
-        while (run.env_steps < config.total_steps and not run.at_optimum()
-               and not interrupt.is_set()):
+        while run.env_steps < config.total_steps and not run.at_optimum() and not interrupt.is_set():
             epsilon = epsilon_at(config, run.env_steps)
             actions, explored = learner.act(obs, mask, epsilon)
             next_obs_np, reward_np, terminated_np, next_mask_np = env.step(actions.cpu().numpy())
@@ -307,17 +379,33 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
                 run.train_seconds = time.perf_counter() - started
                 sum_aoi = run.evaluate()
                 seconds = max(run.train_seconds, 1e-9)
-                metrics.writerow([run.env_steps, learner.gradient_steps, f"{run.train_seconds:.3f}",
-                                  f"{epsilon:.4f}", f"{float(run.last_loss):.6g}", sum_aoi,
-                                  run.best_sum_aoi, run.bound, f"{run.env_steps / seconds:.1f}",
-                                  f"{learner.gradient_steps / seconds:.1f}"])
+                metrics.writerow(
+                    [
+                        run.env_steps,
+                        learner.gradient_steps,
+                        f"{run.train_seconds:.3f}",
+                        f"{epsilon:.4f}",
+                        f"{float(run.last_loss):.6g}",
+                        sum_aoi,
+                        run.best_sum_aoi,
+                        run.bound,
+                        f"{run.env_steps / seconds:.1f}",
+                        f"{learner.gradient_steps / seconds:.1f}",
+                    ]
+                )
                 metrics_file.flush()
                 if recorder is not None:
                     loss = float(run.last_loss)
-                    recorder.log_train(run.env_steps, loss=None if math.isnan(loss) else loss,
-                                       greedy_sum_aoi=sum_aoi, epsilon=epsilon)
-                bar.set_postfix_str(f"G={sum_aoi:.6g} best={run.best_sum_aoi:.6g} "
-                                    f"bound={_bound_text(run)} eps={epsilon:.2f}", refresh=False)
+                    recorder.log_train(
+                        run.env_steps,
+                        loss=None if math.isnan(loss) else loss,
+                        greedy_sum_aoi=sum_aoi,
+                        epsilon=epsilon,
+                    )
+                bar.set_postfix_str(
+                    f"G={sum_aoi:.6g} best={run.best_sum_aoi:.6g} bound={_bound_text(run)} eps={epsilon:.2f}",
+                    refresh=False,
+                )
             if run.env_steps >= next_checkpoint:
                 next_checkpoint = run.env_steps + config.checkpoint_interval
                 run.train_seconds = time.perf_counter() - started
@@ -336,21 +424,38 @@ def cmd_train(args) -> int:
     """Run `train` from parsed arguments and print where the policy is; 130 after Ctrl-C."""
     if args.steps is not None and args.steps < 1:
         raise CheckpointError("--steps must be at least 1")
-    result = train(args.scenario, preset=args.preset, steps=args.steps, seed=args.seed,
-                   out_dir=args.out, resume=args.resume, progress=True,
-                   rrd=getattr(args, "rrd", None), spawn=getattr(args, "spawn", False))
-    bound = "unknown" if result.bound is None else (
-        f"{result.bound:.6g} ({'optimal' if result.bound_optimal else 'beam search'})")
-    greedy = ("no greedy evaluation yet" if math.isinf(result.sum_aoi)
-              else f"greedy sum-AoI G = {result.sum_aoi:.6g}")
-    print(f"{result.out_dir}: {greedy} (best known {bound}) after {result.env_steps} steps, "
-          f"{result.gradient_steps} gradient steps, {result.train_seconds:.1f} s")
+    result = train(
+        args.scenario,
+        preset=args.preset,
+        steps=args.steps,
+        seed=args.seed,
+        out_dir=args.out,
+        resume=args.resume,
+        progress=True,
+        rrd=getattr(args, "rrd", None),
+        spawn=getattr(args, "spawn", False),
+    )
+    bound = (
+        "unknown"
+        if result.bound is None
+        else (f"{result.bound:.6g} ({'optimal' if result.bound_optimal else 'beam search'})")
+    )
+    greedy = (
+        "no greedy evaluation yet"
+        if math.isinf(result.sum_aoi)
+        else f"greedy sum-AoI G = {result.sum_aoi:.6g}"
+    )
+    print(
+        f"{result.out_dir}: {greedy} (best known {bound}) after {result.env_steps} steps, "
+        f"{result.gradient_steps} gradient steps, {result.train_seconds:.1f} s"
+    )
     if result.interrupted:
-        print(f"interrupted: resume with `planner train {args.scenario} --preset {args.preset} "
-              f"--seed {args.seed} --out {result.out_dir} --resume`")
+        print(
+            f"interrupted: resume with `planner train {args.scenario} --preset {args.preset} "
+            f"--seed {args.seed} --out {result.out_dir} --resume`"
+        )
         return 130
-    print(f"policy: {result.checkpoint} (`planner eval {args.scenario} --policy "
-          f"dqn:{result.checkpoint}`)")
+    print(f"policy: {result.checkpoint} (`planner eval {args.scenario} --policy dqn:{result.checkpoint}`)")
     if args.ship:
         name = load_scenario(args.scenario).name
         print(f"shipped: {copy_checkpoint(result.checkpoint, SHIPPED_DIR / name)}")

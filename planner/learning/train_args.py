@@ -9,23 +9,47 @@ TRAINING_PRESET_NAMES = ("default", "paper")
 def add_train_arguments(parser) -> None:
     """The arguments of `planner train SCENARIO [--preset NAME] [--steps N] [--seed S] [--out DIR]
     [--resume]`."""
-    parser.add_argument("scenario", metavar="SCENARIO",
-                        help="a preset name (`planner scenarios` lists them) or a scenario YAML file")
-    parser.add_argument("--preset", choices=TRAINING_PRESET_NAMES, default="default",
-                        help="hyperparameters: 'default' (tuned to reach the optimum fastest) or "
-                             "'paper' (the authors' settings)")
-    parser.add_argument("--steps", type=int, default=None, metavar="N",
-                        help="environment steps in total (default: the preset's for the scenario)")
+    parser.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        help="a preset name (`planner scenarios` lists them) or a scenario YAML file",
+    )
+    parser.add_argument(
+        "--preset",
+        choices=TRAINING_PRESET_NAMES,
+        default="default",
+        help="hyperparameters: 'default' (tuned to reach the optimum fastest) or "
+        "'paper' (the authors' settings)",
+    )
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="environment steps in total (default: the preset's for the scenario)",
+    )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed")
-    parser.add_argument("--out", default=None, metavar="DIR",
-                        help="run folder (default: runs/SCENARIO__dqn-PRESET__SEED__TIME)")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the run in --out (default: the newest matching run)")
-    parser.add_argument("--ship", action="store_true",
-                        help="also copy the trained policy to planner/models/SCENARIO.pt, the "
-                             "model `--policy dqn` and `planner fly` use (for maintainers)")
-    parser.add_argument("--rrd", metavar="FILE", default=None,
-                        help="write a rerun recording of the training curves (loss, greedy G, "
-                             "epsilon on a step timeline)")
-    parser.add_argument("--spawn", action="store_true",
-                        help="open a rerun viewer on the recording (needs a display)")
+    parser.add_argument(
+        "--out",
+        default=None,
+        metavar="DIR",
+        help="run folder (default: runs/SCENARIO__dqn-PRESET__SEED__TIME)",
+    )
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the run in --out (default: the newest matching run)"
+    )
+    parser.add_argument(
+        "--ship",
+        action="store_true",
+        help="also copy the trained policy to planner/models/SCENARIO.pt, the "
+        "model `--policy dqn` and `planner fly` use (for maintainers)",
+    )
+    parser.add_argument(
+        "--rrd",
+        metavar="FILE",
+        default=None,
+        help="write a rerun recording of the training curves (loss, greedy G, epsilon on a step timeline)",
+    )
+    parser.add_argument(
+        "--spawn", action="store_true", help="open a rerun viewer on the recording (needs a display)"
+    )

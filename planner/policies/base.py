@@ -1,6 +1,6 @@
 """Policies behind one interface: given the twin's state, choose a feasible action.
 
-Every policy, baseline or learned, only ever returns an action of A(s(n)) (MODEL.md, Baselines).
+Every policy, baseline or learned, only ever returns an action of A(s(n)) (docs/model.md, Baselines).
 """
 
 from __future__ import annotations

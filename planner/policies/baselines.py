@@ -1,8 +1,8 @@
-"""The paper's baseline policies (Section IV-C, MODEL.md "Baselines") and the solvers as policies.
+"""The paper's baseline policies (Section IV-C, docs/model.md "Baselines") and the solvers as policies.
 
 - `DistancePolicy` ("distance"): greedy by distance and AoI, deterministic.
 - `RandomWalkPolicy` ("random"): a uniformly random action of A(s(n)) each slot.
-- `ExactPolicy` ("exact") and `BeamPolicy` ("beam"): play the schedule of `planner.solver`, and
+- `ExactPolicy` ("exact") and `BeamPolicy` ("beam"): play the schedule of `planner.search.solver`, and
   plan again from the state they are in whenever it is not the one their schedule predicted.
 Every policy returns only actions of A(s(n)).
 """
@@ -14,11 +14,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner.policies import Policy
-from planner.solver import DEFAULT_BEAM_WIDTH, Solution, solve_beam, solve_exact
+from planner.policies.base import Policy
+from planner.search.solver import DEFAULT_BEAM_WIDTH, Solution, solve_beam, solve_exact
 from twin.model import IDLE, MOVES, Model, State
 
-# MODEL.md: "schedule the closest node if it is less than 2 cells away".
+# docs/model.md: "schedule the closest node if it is less than 2 cells away".
 SCHEDULE_RADIUS_CELLS = 2.0
 DEFAULT_EXACT_TIME_LIMIT_S = 60.0
 
@@ -33,7 +33,7 @@ def _step_toward(source: tuple[int, int], target: tuple[int, int]) -> list[int]:
 
 
 class DistancePolicy:
-    """Distance-based baseline, MODEL.md's reading of the paper's Section IV-C.
+    """Distance-based baseline, docs/model.md's reading of the paper's Section IV-C.
 
     Each slot:
     - schedule: the node closest to the UAV, by Euclidean distance in cells between cell centres
@@ -56,8 +56,9 @@ class DistancePolicy:
         schedule = model.schedule_mask(state)
         distance_cells = [math.dist(state.cell, cell) for cell in self.node_cells]
         closest = int(np.argmin(distance_cells))  # argmin takes the lowest id on a tie
-        node = closest + 1 if (distance_cells[closest] < SCHEDULE_RADIUS_CELLS
-                               and schedule[closest + 1]) else 0
+        node = (
+            closest + 1 if (distance_cells[closest] < SCHEDULE_RADIUS_CELLS and schedule[closest + 1]) else 0
+        )
         final = model.scenario.final
         if model.slack(state) > 0:
             oldest = int(np.argmax(state.aoi))
@@ -131,8 +132,7 @@ class BeamPolicy(_PlanPolicy):
         self.width = width
 
 
-POLICIES = {"distance": DistancePolicy, "random": RandomWalkPolicy, "exact": ExactPolicy,
-            "beam": BeamPolicy}
+POLICIES = {"distance": DistancePolicy, "random": RandomWalkPolicy, "exact": ExactPolicy, "beam": BeamPolicy}
 
 
 def make_policy(name: str, **options) -> Policy:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import statistics
 from dataclasses import asdict, dataclass
 
-from planner.policies import Policy, run_episode
+from planner.policies.base import Policy, run_episode
 from twin.model import Model
 
 # The paper averages its random policy over 1000 episodes; deterministic policies need one.
@@ -25,8 +25,7 @@ class EvalResult:
         return asdict(self)
 
 
-def evaluate(model: Model, policy: Policy, episodes: int, seed: int = 0,
-             progress=None) -> EvalResult:
+def evaluate(model: Model, policy: Policy, episodes: int, seed: int = 0, progress=None) -> EvalResult:
     """G of `policy` over `episodes` episodes, episode k seeded with `seed + k`."""
     values = []
     for k in range(episodes):
@@ -34,6 +33,11 @@ def evaluate(model: Model, policy: Policy, episodes: int, seed: int = 0,
         values.append(value)
         if progress is not None:
             progress(k + 1, episodes)
-    return EvalResult(policy=policy.name, sum_aoi_mean=statistics.fmean(values),
-                      sum_aoi_std=statistics.pstdev(values) if len(values) > 1 else 0.0,
-                      episodes=episodes, sum_aoi_min=min(values), sum_aoi_max=max(values))
+    return EvalResult(
+        policy=policy.name,
+        sum_aoi_mean=statistics.fmean(values),
+        sum_aoi_std=statistics.pstdev(values) if len(values) > 1 else 0.0,
+        episodes=episodes,
+        sum_aoi_min=min(values),
+        sum_aoi_max=max(values),
+    )

@@ -33,8 +33,11 @@ class Trace:
     final_cell: list[int]
 
     def to_json(self) -> dict:
-        return {"sum_aoi": self.sum_aoi, "slots": [asdict(s) for s in self.slots],
-                "final_cell": self.final_cell}
+        return {
+            "sum_aoi": self.sum_aoi,
+            "slots": [asdict(s) for s in self.slots],
+            "final_cell": self.final_cell,
+        }
 
 
 def parse_actions(model: Model, pairs: object, source: str = "<actions>") -> list[int]:
@@ -50,8 +53,9 @@ def parse_actions(model: Model, pairs: object, source: str = "<actions>") -> lis
         if move not in MOVES:
             raise ActionsFileError(f"{where}: move {move!r} is not one of {' '.join(MOVES)}")
         if isinstance(node, bool) or not isinstance(node, int) or not 0 <= node <= model.num_nodes:
-            raise ActionsFileError(f"{where}: node {node!r} is not an integer in "
-                                   f"0..{model.num_nodes} (0 schedules nobody)")
+            raise ActionsFileError(
+                f"{where}: node {node!r} is not an integer in 0..{model.num_nodes} (0 schedules nobody)"
+            )
         actions.append(model.encode_action(move, node))
     return actions
 
@@ -83,17 +87,26 @@ def simulate(model: Model, actions: list[int], state: State | None = None) -> Tr
         elif model.arrived(state):
             action = model.encode_action("I", 0)
         else:
-            raise InfeasibleAction(f"slot {state.slot}: the actions end here, but the UAV is at "
-                                   f"{list(state.cell)}, not at the final cell "
-                                   f"{list(model.scenario.final)}, with {model.tau - i} slots left")
+            raise InfeasibleAction(
+                f"slot {state.slot}: the actions end here, but the UAV is at "
+                f"{list(state.cell)}, not at the final cell "
+                f"{list(model.scenario.final)}, with {model.tau - i} slots left"
+            )
         nxt, cost = model.step(state, action)
-        records.append(SlotRecord(slot=state.slot, cell=list(state.cell), aoi=list(state.aoi),
-                                  battery=list(state.battery), slack=model.slack(state),
-                                  action=model.action_label(action), cost=cost))
+        records.append(
+            SlotRecord(
+                slot=state.slot,
+                cell=list(state.cell),
+                aoi=list(state.aoi),
+                battery=list(state.battery),
+                slack=model.slack(state),
+                action=model.action_label(action),
+                cost=cost,
+            )
+        )
         state = nxt
         states.append(state)
-    return Trace(sum_aoi=model.sum_aoi_of_states(states), slots=records,
-                 final_cell=list(state.cell))
+    return Trace(sum_aoi=model.sum_aoi_of_states(states), slots=records, final_cell=list(state.cell))
 
 
 def actions_as_pairs(model: Model, actions: list[int]) -> list[list]:

@@ -6,7 +6,7 @@ default blueprint built in one place (`blueprint`). Each recorder owns its own
 `rr.RecordingStream`, so several recordings can coexist in one process.
 
 Positions are metres in the local ENU frame: cell (i, j) has its centre at (c*i, c*j), the UAV
-flies at z = h and the nodes sit at z = 0 (MODEL.md, Geometry).
+flies at z = h and the nodes sit at z = 0 (docs/model.md, Geometry).
 
 Entity paths (stable):
 
@@ -49,8 +49,18 @@ STEP = "step"
 
 LEVELS = ("CRITICAL", "ERROR", "WARN", "INFO", "DEBUG", "TRACE")
 
-NODE_COLORS = ((230, 85, 13), (49, 130, 189), (49, 163, 84), (117, 107, 177), (214, 39, 40),
-               (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127))
+NODE_COLORS = (
+    (230, 85, 13),
+    (49, 130, 189),
+    (49, 163, 84),
+    (117, 107, 177),
+    (214, 39, 40),
+    (140, 86, 75),
+    (227, 119, 194),
+    (188, 189, 34),
+    (23, 190, 207),
+    (127, 127, 127),
+)
 UAV_COLOR = (20, 20, 20)
 VEHICLE_COLOR = (255, 0, 255)
 GRID_COLOR = (160, 160, 160)
@@ -105,16 +115,28 @@ class Recorder:
     of the two is required. `policy` and `checkpoint` are recorded as a static text document.
     """
 
-    def __init__(self, model: Model, *, path: str | Path | None = None, spawn: bool = False,
-                 policy: str = "", checkpoint: str | None = None,
-                 application_id: str = "uav-aoi-planner"):
+    def __init__(
+        self,
+        model: Model,
+        *,
+        path: str | Path | None = None,
+        spawn: bool = False,
+        policy: str = "",
+        checkpoint: str | None = None,
+        application_id: str = "uav-aoi-planner",
+    ):
         if path is None and not spawn:
             raise RecorderError("a recording needs a file to write or a viewer to spawn")
-        if spawn and sys.platform.startswith("linux") and not (
-                os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            raise RecorderError("cannot open a rerun viewer here: no display (DISPLAY and "
-                                "WAYLAND_DISPLAY are unset); record to a file and open it "
-                                "with `rerun FILE` where a display is available")
+        if (
+            spawn
+            and sys.platform.startswith("linux")
+            and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+        ):
+            raise RecorderError(
+                "cannot open a rerun viewer here: no display (DISPLAY and "
+                "WAYLAND_DISPLAY are unset); record to a file and open it "
+                "with `rerun FILE` where a display is available"
+            )
         self.model = model
         self.path = Path(path) if path is not None else None
         scenario = model.scenario
@@ -180,26 +202,37 @@ class Recorder:
         g, c = self.model.grid_size, self._cell_m
         lo, hi = -c / 2, c * (g - 0.5)  # cell boundaries lie half a cell off the centres
         edges = [c * (k - 0.5) for k in range(g + 1)]
-        strips = ([[(x, lo, 0.0), (x, hi, 0.0)] for x in edges]
-                  + [[(lo, y, 0.0), (hi, y, 0.0)] for y in edges])
+        strips = [[(x, lo, 0.0), (x, hi, 0.0)] for x in edges] + [[(lo, y, 0.0), (hi, y, 0.0)] for y in edges]
         self.rec.log("world/grid", rr.LineStrips3D(strips, colors=GRID_COLOR, radii=0.5), static=True)
 
     def _log_nodes(self) -> None:
         m = self.model.num_nodes
-        self.rec.log("world/nodes", rr.Points3D(
-            [self._node_m(k) for k in range(1, m + 1)],
-            colors=[node_color(k) for k in range(1, m + 1)],
-            labels=[f"node {k}" for k in range(1, m + 1)], radii=self._cell_m / 8,
-            show_labels=True), static=True)
+        self.rec.log(
+            "world/nodes",
+            rr.Points3D(
+                [self._node_m(k) for k in range(1, m + 1)],
+                colors=[node_color(k) for k in range(1, m + 1)],
+                labels=[f"node {k}" for k in range(1, m + 1)],
+                radii=self._cell_m / 8,
+                show_labels=True,
+            ),
+            static=True,
+        )
 
     def _log_cells(self) -> None:
         s = self.model.scenario
         half_m = (0.45 * self._cell_m, 0.45 * self._cell_m, 0.0)
-        for entity, cell, label, color in (("world/start", s.start, "start L_i", START_COLOR),
-                                           ("world/final", s.final, "final L_f", FINAL_COLOR)):
-            self.rec.log(entity, rr.Boxes3D(centers=[self.cell_position_m(cell, 0.0)],
-                                            half_sizes=[half_m], colors=color, labels=label),
-                         static=True)
+        for entity, cell, label, color in (
+            ("world/start", s.start, "start L_i", START_COLOR),
+            ("world/final", s.final, "final L_f", FINAL_COLOR),
+        ):
+            self.rec.log(
+                entity,
+                rr.Boxes3D(
+                    centers=[self.cell_position_m(cell, 0.0)], half_sizes=[half_m], colors=color, labels=label
+                ),
+                static=True,
+            )
 
     def _log_documents(self, policy: str, checkpoint: str | None) -> None:
         self.rec.log("scenario", rr.TextDocument(self.model.scenario.to_yaml()), static=True)
@@ -209,17 +242,20 @@ class Recorder:
     def _log_styles(self) -> None:
         # Static styling: per-slot rows then carry positions and values only.
         c = self._cell_m
-        self.rec.log("world/uav", rr.Points3D.from_fields(
-            colors=UAV_COLOR, radii=c / 10, labels="UAV", show_labels=True), static=True)
-        self.rec.log("world/trajectory", rr.LineStrips3D.from_fields(colors=UAV_COLOR, radii=1.5),
-                     static=True)
+        self.rec.log(
+            "world/uav",
+            rr.Points3D.from_fields(colors=UAV_COLOR, radii=c / 10, labels="UAV", show_labels=True),
+            static=True,
+        )
+        self.rec.log(
+            "world/trajectory", rr.LineStrips3D.from_fields(colors=UAV_COLOR, radii=1.5), static=True
+        )
         self.rec.log("world/schedule", rr.LineStrips3D.from_fields(radii=2.0), static=True)
         for k in range(1, self.model.num_nodes + 1):
             style = rr.SeriesLines(names=f"node {k}", colors=node_color(k))
             self.rec.log(f"aoi/node_{k}", style, static=True)
             self.rec.log(f"battery/node_{k}", style, static=True)
-        self._log_series_names((("uav/slack", "slack (slots)"), ("cost/slot", "c(n)"),
-                                ("cost/sum_aoi", "G")))
+        self._log_series_names((("uav/slack", "slack (slots)"), ("cost/slot", "c(n)"), ("cost/sum_aoi", "G")))
 
     def _log_series_names(self, names: tuple[tuple[str, str], ...]) -> None:
         for entity, name in names:
@@ -231,17 +267,21 @@ class Recorder:
             return
         self._styled.add(group)
         if group == "vehicle":
-            self.rec.log("world/vehicle", rr.Points3D.from_fields(
-                colors=VEHICLE_COLOR, radii=self._cell_m / 12, labels="vehicle",
-                show_labels=True), static=True)
+            self.rec.log(
+                "world/vehicle",
+                rr.Points3D.from_fields(
+                    colors=VEHICLE_COLOR, radii=self._cell_m / 12, labels="vehicle", show_labels=True
+                ),
+                static=True,
+            )
             self._log_series_names((("vehicle/battery_pct", "battery %"),))
         else:
-            self._log_series_names((("train/loss", "loss"), ("train/greedy_sum_aoi", "greedy G"),
-                                    ("train/epsilon", "epsilon")))
+            self._log_series_names(
+                (("train/loss", "loss"), ("train/greedy_sum_aoi", "greedy G"), ("train/epsilon", "epsilon"))
+            )
 
     # --- per slot -------------------------------------------------------------------------------
-    def _log_position(self, cell: tuple[int, int],
-                      vehicle_enu_m: tuple[float, float, float] | None) -> None:
+    def _log_position(self, cell: tuple[int, int], vehicle_enu_m: tuple[float, float, float] | None) -> None:
         uav_m = self._uav_m(cell)
         self._trajectory.append(uav_m)
         self.rec.log("world/uav", rr.Points3D([uav_m]))
@@ -252,11 +292,15 @@ class Recorder:
 
     def _log_schedule(self, state: State, node: int) -> None:
         if node:
-            self.rec.log("world/schedule", rr.LineStrips3D(
-                [[self._uav_m(state.cell), self._node_m(node)]], colors=node_color(node)))
+            self.rec.log(
+                "world/schedule",
+                rr.LineStrips3D([[self._uav_m(state.cell), self._node_m(node)]], colors=node_color(node)),
+            )
             quanta = self.model.transmit_quanta_at(state.cell)[node - 1]
-            self.rec.log("events", rr.TextLog(
-                f"slot {state.slot}: schedule node {node} ({quanta} quanta)", level="INFO"))
+            self.rec.log(
+                "events",
+                rr.TextLog(f"slot {state.slot}: schedule node {node} ({quanta} quanta)", level="INFO"),
+            )
         elif self._linked:
             self.rec.log("world/schedule", rr.Clear(recursive=False))
         self._linked = bool(node)
@@ -266,17 +310,26 @@ class Recorder:
             self._scalar(f"aoi/node_{k}", aoi)
             self._scalar(f"battery/node_{k}", battery)
 
-    def log_slot(self, state: State, action: int, cost: float, sum_aoi: float, *,
-                 mission_time_s: float | None = None,
-                 vehicle_enu_m: tuple[float, float, float] | None = None,
-                 vehicle_battery_pct: float | None = None) -> None:
+    def log_slot(
+        self,
+        state: State,
+        action: int,
+        cost: float,
+        sum_aoi: float,
+        *,
+        mission_time_s: float | None = None,
+        vehicle_enu_m: tuple[float, float, float] | None = None,
+        vehicle_battery_pct: float | None = None,
+    ) -> None:
         """One slot: `state` = s(n) at the beginning of slot n, `action` taken in it, `cost` = c(n),
         `sum_aoi` = G up to and including slot n. A scheduled update is also logged as an event."""
         self._slot, self._mission_time_s = state.slot, mission_time_s
         self._set_slot_time(state.slot, mission_time_s)
         if self.model.arrived(state) and not self._arrived:
-            self.rec.log("events", rr.TextLog(
-                f"slot {state.slot}: arrived at the final cell {list(state.cell)}", level="INFO"))
+            self.rec.log(
+                "events",
+                rr.TextLog(f"slot {state.slot}: arrived at the final cell {list(state.cell)}", level="INFO"),
+            )
         self._arrived = self.model.arrived(state)
         self._log_position(state.cell, vehicle_enu_m)
         _, node = self.model.decode_action(action)
@@ -289,8 +342,14 @@ class Recorder:
         self._scalar("cost/slot", cost)
         self._scalar("cost/sum_aoi", sum_aoi)
 
-    def log_final(self, state: State, sum_aoi: float, *, mission_time_s: float | None = None,
-                  vehicle_enu_m: tuple[float, float, float] | None = None) -> None:
+    def log_final(
+        self,
+        state: State,
+        sum_aoi: float,
+        *,
+        mission_time_s: float | None = None,
+        vehicle_enu_m: tuple[float, float, float] | None = None,
+    ) -> None:
         """The state after the last slot (s(tau + 1), the UAV at L_f) and the episode's G."""
         self._slot, self._mission_time_s = state.slot, mission_time_s
         self._set_slot_time(state.slot, mission_time_s)
@@ -300,29 +359,44 @@ class Recorder:
             self._linked = False
         self._log_nodes_state(state)
         self._scalar("cost/sum_aoi", sum_aoi)
-        self.rec.log("events", rr.TextLog(
-            f"after slot {state.slot - 1}: at cell {list(state.cell)}, G = {sum_aoi:g}",
-            level="INFO"))
+        self.rec.log(
+            "events",
+            rr.TextLog(
+                f"after slot {state.slot - 1}: at cell {list(state.cell)}, G = {sum_aoi:g}", level="INFO"
+            ),
+        )
 
-    def log_event(self, text: str, *, level: str = "INFO", slot: int | None = None,
-                  mission_time_s: float | None = None) -> None:
+    def log_event(
+        self, text: str, *, level: str = "INFO", slot: int | None = None, mission_time_s: float | None = None
+    ) -> None:
         """A text event (refused, late slot, MAVLink command and ack, ...). Without `slot` or
         `mission_time_s` it is placed at the last slot logged (slot 0 before the first)."""
         if level not in LEVELS:
             raise ValueError(f"event level {level!r} is not one of {' '.join(LEVELS)}")
-        self._set_slot_time(self._slot if slot is None else slot,
-                            self._mission_time_s if mission_time_s is None else mission_time_s)
+        self._set_slot_time(
+            self._slot if slot is None else slot,
+            self._mission_time_s if mission_time_s is None else mission_time_s,
+        )
         self.rec.log("events", rr.TextLog(text, level=level))
 
     # --- training -------------------------------------------------------------------------------
-    def log_train(self, step: int, *, loss: float | None = None,
-                  greedy_sum_aoi: float | None = None, epsilon: float | None = None) -> None:
+    def log_train(
+        self,
+        step: int,
+        *,
+        loss: float | None = None,
+        greedy_sum_aoi: float | None = None,
+        epsilon: float | None = None,
+    ) -> None:
         """Training curves at environment step `step`: TD loss, greedy G, exploration epsilon."""
         self._style_once("train")
         self.rec.reset_time()
         self.rec.set_time(STEP, sequence=step)
-        for entity, value in (("train/loss", loss), ("train/greedy_sum_aoi", greedy_sum_aoi),
-                              ("train/epsilon", epsilon)):
+        for entity, value in (
+            ("train/loss", loss),
+            ("train/greedy_sum_aoi", greedy_sum_aoi),
+            ("train/epsilon", epsilon),
+        ):
             if value is not None:
                 self._scalar(entity, value)
 
@@ -342,13 +416,21 @@ class Recorder:
         self.close()
 
 
-def record_trace(path: str | Path | None, model: Model, states: list[State], actions: list[int],
-                 costs: list[float], *, policy: str = "", checkpoint: str | None = None,
-                 spawn: bool = False) -> None:
+def record_trace(
+    path: str | Path | None,
+    model: Model,
+    states: list[State],
+    actions: list[int],
+    costs: list[float],
+    *,
+    policy: str = "",
+    checkpoint: str | None = None,
+    spawn: bool = False,
+) -> None:
     """Record one episode of the twin: states s(1)..s(k+1), actions and costs c(1)..c(k)."""
     with Recorder(model, path=path, spawn=spawn, policy=policy, checkpoint=checkpoint) as recorder:
         for n, (state, action, cost) in enumerate(zip(states, actions, costs), start=1):
             # G up to slot n as the twin reports it: weighted integer per-node AoI totals.
             recorder.log_slot(state, action, cost, model.sum_aoi_of_states(states[:n]))
         final = states[len(actions)]
-        recorder.log_final(final, model.sum_aoi_of_states(states[:len(actions)]))
+        recorder.log_final(final, model.sum_aoi_of_states(states[: len(actions)]))

@@ -1,0 +1,361 @@
+"""The `planner` argument parser: every command, option and help text."""
+
+from __future__ import annotations
+
+import argparse
+from importlib import metadata
+
+from planner.cli.commands import (
+    _cmd_reproduce,
+    _cmd_sweep,
+    _cmd_train,
+    cmd_eval,
+    cmd_fly,
+    cmd_plan,
+    cmd_scenarios,
+    cmd_simulate,
+    cmd_sitl,
+    cmd_solve,
+)
+from planner.experiments.reproduce import FIGURES as REPRODUCE_FIGURES
+from planner.learning.train_args import add_train_arguments
+
+
+def _add_recording_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--rrd",
+        metavar="FILE",
+        default=None,
+        help="write a rerun recording (map, AoI, battery, events over a slot timeline)",
+    )
+    p.add_argument(
+        "--spawn", action="store_true", help="open a rerun viewer on the recording (needs a display)"
+    )
+
+
+SCENARIO_HELP = "a preset name (`planner scenarios` lists them) or a path to a scenario YAML file"
+
+
+def _add_pool_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the trials of a sweep run: --workers N here, or --ray ADDRESS."""
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="trials run at once on this machine (default: its cores)",
+    )
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the trials as Ray tasks: auto (the running cluster), ray://HOST:PORT "
+        "(Ray Client) or local (start Ray here); needs the ray extra",
+    )
+
+
+def _home(text: str):
+    from mission.geo import GeoOrigin
+
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT_AMSL_M, got {text!r}") from None
+    return GeoOrigin(lat, lon, alt)
+
+
+# --- parser ---------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="planner",
+        description="Plan UAV flights and radio schedules that keep the information from "
+        "energy-limited ground sensors fresh (minimum weighted sum Age-of-Information), "
+        "and fly them over MAVLink.",
+        epilog="Example: planner solve paper-2 --json; planner eval paper-4-tau50 --policy random",
+    )
+    try:
+        version = metadata.version("uav-aoi-planner")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser(
+        "scenarios",
+        help="list the paper's scenario presets, or print one as YAML",
+        description="Without NAME: the presets. With NAME (a preset or a YAML "
+        "file): the resolved scenario as YAML, ready to edit.",
+    )
+    p.add_argument("name", nargs="?", metavar="NAME", help=SCENARIO_HELP)
+    p.add_argument("--json", action="store_true", help="machine-readable list")
+    p.set_defaults(func=cmd_scenarios)
+
+    p = sub.add_parser(
+        "simulate",
+        help="replay an action sequence in the twin, slot by slot",
+        description="Replay FILE's actions in the twin and print G with the "
+        "per-slot trace. An infeasible action is an error naming the "
+        "slot and the reason (exit 2).",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
+    p.add_argument(
+        "--actions",
+        required=True,
+        metavar="FILE",
+        help='JSON list of [move, node] pairs, e.g. [["N", 0], ["E", 1]]: move one of '
+        "N S E W I, node 0 for none or 1..M. After arrival at the final cell the "
+        "list may stop: (I, 0) fills the remaining slots.",
+    )
+    p.add_argument("--json", action="store_true", help="print {sum_aoi, slots} as JSON")
+    _add_recording_arguments(p)
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser(
+        "solve",
+        help="the exact optimum (or a beam search bound) of a scenario",
+        description="Exact: dynamic programming over reachable states with "
+        "dominance and bound pruning, proving optimality. Beam: the "
+        "same expansion keeping the best states per slot (a G, not a "
+        "proof), for instances too large for the exact solver.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
+    p.add_argument("--method", choices=["exact", "beam"], default="exact", help="exact (default) or beam")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="give up the exact search after this long (default: no limit)",
+    )
+    p.add_argument(
+        "--json", action="store_true", help="print {sum_aoi, actions, method, optimal, seconds} as JSON"
+    )
+    p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser(
+        "eval",
+        help="the sum-AoI G of a policy, over episodes",
+        description="Run POLICY in the twin and report the mean and spread of G.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
+    p.add_argument(
+        "--policy",
+        required=True,
+        metavar="POLICY",
+        help="distance, random, exact, beam, dqn (the model shipped for the scenario) "
+        "or dqn:PATH (a checkpoint of `planner train`)",
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        metavar="K",
+        help="episodes to average (default: 1000 for random, 1 otherwise)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the first episode; episode k uses S + k"
+    )
+    p.add_argument(
+        "--json", action="store_true", help="print {policy, sum_aoi_mean, sum_aoi_std, episodes} as JSON"
+    )
+    _add_recording_arguments(p)
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser(
+        "train",
+        help="train the DQN planner on a scenario",
+        description="Deep Q-learning on the batched twin, with action masking, "
+        "Double DQN and a target network; greedy evaluation against the "
+        "exact optimum (or the beam search bound), checkpoints, CSV "
+        "metrics. Ctrl-C saves a resumable checkpoint.",
+    )
+    add_train_arguments(p)
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser(
+        "sweep",
+        help="run scenarios x seeds x hyperparameters as stored trials",
+        description="Every trial of SPEC (training and evaluation runs) on a "
+        "process pool over this machine's cores, or as Ray tasks; each "
+        "one stored in DIR/sweep.db as it ends. Ctrl-C keeps what is "
+        "stored; --resume runs the rest. The spec format: "
+        "examples/sweeps/paper-4.yaml, `pydoc planner.experiments.sweep`.",
+    )
+    p.add_argument("spec", nargs="?", metavar="SPEC.yaml", help="the sweep spec (not needed with --report)")
+    _add_pool_arguments(p)
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="DIR",
+        help="the sweep's folder (default: sweeps/NAME, NAME the spec's name)",
+    )
+    p.add_argument("--resume", action="store_true", help="run only the trials DIR does not hold as done")
+    p.add_argument(
+        "--report",
+        default=None,
+        metavar="DIR",
+        help="print the sweep in DIR as a markdown table and write its plots there",
+    )
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="the paper's figures (3, 4, 5a-c) as PNG, CSV and markdown",
+        description="Run the paper's figures through `planner sweep` and write "
+        "OUT/FIGURE.png, .csv and .md, and OUT/README.md with every "
+        "table: fig3 (DQN convergence on paper-1-y5..y10, 5 seeds, the "
+        "exact optimum as a line), fig4 (the paper-2 route, scheduled "
+        "updates marked), fig5a/b/c (G of the DQN, distance-based, "
+        "random walk and the exact or beam bound against e_max, tau "
+        "and the spread k). The sweeps live in OUT/sweeps/: a stopped "
+        "run resumes where it stopped.",
+    )
+    p.add_argument(
+        "--figure",
+        default="all",
+        choices=("all", *REPRODUCE_FIGURES),
+        help="one figure, or all of them (default)",
+    )
+    p.add_argument(
+        "--out", default="reproduce", metavar="DIR", help="where the figures go (default: reproduce/)"
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="two instances per figure, tiny budgets, one seed: checks the pipeline in "
+        "about a minute; the figures mean nothing",
+    )
+    _add_pool_arguments(p)
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser(
+        "sitl",
+        help="run the embedded MAVLink vehicle (ArduCopter conventions)",
+        description="A simulated quadrotor speaking MAVLink as ArduCopter SITL does "
+        "(modes, arming, take-off, GUIDED, missions in AUTO, telemetry), "
+        "for any ground station. Ctrl-C stops it.",
+    )
+    p.add_argument("scenario", nargs="?", metavar="SCENARIO", help=SCENARIO_HELP + " (optional)")
+    p.add_argument(
+        "--listen",
+        default="tcp:127.0.0.1:5760",
+        metavar="URL",
+        help="tcp:HOST:PORT serves TCP as SITL does on 5760 (default "
+        "tcp:127.0.0.1:5760); udp:HOST:PORT listens on UDP and answers whoever "
+        "talks to it; udpout:HOST:PORT sends to a ground station listening there",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="simulated time runs X times faster than wall time (default 1)",
+    )
+    p.add_argument(
+        "--prearm-failure",
+        default=None,
+        metavar="TEXT",
+        help='refuse to arm with "PreArm: TEXT" (to test a ground station)',
+    )
+    p.add_argument(
+        "--no-schedule",
+        action="store_true",
+        help="answer the schedule command MAV_CMD_USER_1 UNSUPPORTED, as stock ArduPilot does",
+    )
+    p.set_defaults(func=cmd_sitl)
+
+    p = sub.add_parser(
+        "fly",
+        help="fly a policy online over MAVLink, the twin validating each slot",
+        description="Each slot, the policy's action in the twin's state becomes "
+        "MAVLink commands to the vehicle (guided: a reposition to the "
+        "next cell plus the schedule command; mission: the whole plan "
+        "uploaded and flown in AUTO); the twin advances with the "
+        "vehicle's reported position. Without --connect it flies the "
+        "embedded vehicle. The grid is placed with the start cell at "
+        "the vehicle's home.",
+    )
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default="paper-2",
+        metavar="SCENARIO",
+        help=SCENARIO_HELP + " (default paper-2)",
+    )
+    p.add_argument(
+        "--twin",
+        action="store_true",
+        help="take the ground nodes' AoI and batteries from the twin (required for now)",
+    )
+    p.add_argument(
+        "--connect",
+        default=None,
+        metavar="URL",
+        help="fly a SITL there instead of the embedded vehicle: tcp:HOST:PORT "
+        "connects (ArduPilot SITL: tcp:127.0.0.1:5760), udpin:HOST:PORT listens "
+        "(MAVProxy's output, 14550), udpout:HOST:PORT sends first",
+    )
+    p.add_argument(
+        "--policy",
+        default=None,
+        metavar="POLICY",
+        help="distance, random, exact, beam, dqn or dqn:PATH (default: dqn where a "
+        "model is shipped for the scenario, else exact)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=["guided", "mission"],
+        default="guided",
+        help="guided (default): decide slot by slot; mission: upload the whole plan and fly it in AUTO",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=20.0,
+        metavar="X",
+        help="the embedded vehicle's time speed-up (default 20); with --connect, the "
+        "SITL's own speed-up, used to scale the slot timeouts",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="wait this long for the vehicle's heartbeat (default 10)",
+    )
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the summary {policy, sum_aoi, predicted_sum_aoi, late_slots, "
+        "mission_seconds, route} as JSON (progress goes to stderr)",
+    )
+    _add_recording_arguments(p)
+    p.set_defaults(func=cmd_fly)
+
+    p = sub.add_parser(
+        "plan",
+        help="write the planned mission as a QGC WPL 110 file",
+        description="Plan the episode in the twin and write it as a mission that "
+        "QGroundControl, Mission Planner and MAVProxy load: home, "
+        "take-off, a waypoint per slot, the schedule as "
+        "MAV_CMD_DO_SEND_SCRIPT_MESSAGE (217) items, land.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
+    p.add_argument(
+        "--policy", default="exact", metavar="POLICY", help="distance, random, exact (default) or beam"
+    )
+    p.add_argument("--out", required=True, metavar="FILE.waypoints", help="the file to write")
+    p.add_argument(
+        "--home",
+        type=_home,
+        default=None,
+        metavar="LAT,LON,ALT",
+        help="the vehicle's home, where the start cell is placed (default: ArduPilot "
+        "SITL's CMAC, -35.363261,149.165230,584)",
+    )
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
+    p.set_defaults(func=cmd_plan)
+    return parser

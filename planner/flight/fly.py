@@ -1,0 +1,547 @@
+"""The online planner: a policy flies the mission slot by slot over MAVLink, the twin validating each slot.
+
+Guided mode: each slot, the policy's action in the twin's state becomes the schedule command
+(MAV_CMD_USER_1, sent from the cell the UAV is in, as eq. 5 charges it) and a reposition to the
+next cell; the slot ends when telemetry shows the vehicle at that cell; the twin then advances
+with the cell the vehicle reports. Mission mode: the whole episode is planned in the twin,
+uploaded, flown in AUTO, and followed through MISSION_ITEM_REACHED.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mission.control import CommandRefused, GroundLink, LinkError
+from mission.geo import GeoOrigin, cell_to_enu, cell_to_geodetic, geodetic_to_enu
+from mission.items import waypoint_slots
+from mission.protocol import upload_mission
+from planner.flight.plan import grid_origin, plan_mission
+from planner.policies.base import Policy, run_episode
+from twin.model import MOVE_DELTAS, MOVES, Model, State
+
+TELEMETRY_HZ = 10.0  # GLOBAL_POSITION_INT rate asked for: a 2 m arrival radius at 10 m/s needs it
+TAKEOFF_TOLERANCE_M = 1.0
+ARM_ATTEMPTS = 5
+# A flight outlives a lost ack: 10 retries fail one command in 10^5 at 20% loss each way, 5 in 500.
+FLIGHT_COMMAND_RETRIES = 10
+CLIMB_CHECK_S = 3.0  # vehicle seconds to see a climb after an ambiguous take-off refusal
+
+
+class FlightError(Exception):
+    """The flight cannot go on: the message says which slot and why."""
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """How to fly. Times are the vehicle's (simulated) seconds unless named `_wall_`."""
+
+    mode: str = "guided"  # guided: slot by slot; mission: the whole plan uploaded and flown in AUTO
+    arrival_radius_m: float = 2.0  # the vehicle is "at" a cell within this of its centre
+    slot_min_s: float = 1.0  # a slot lasts at least the paper's unit slot: the update's airtime
+    slot_timeout_s: float = 60.0  # a slot still unfinished after this is late
+    origin: GeoOrigin | None = (
+        None  # where cell (0, 0) is centred; None: the start cell at the vehicle's home
+    )
+    speedup_hint: float = 1.0  # the vehicle's time speed-up, to turn vehicle timeouts into wall time
+
+
+@dataclass
+class SlotLog:
+    """One flown slot: the twin's state at its beginning, what was decided, what the vehicle did."""
+
+    slot: int
+    cell: tuple[int, int]
+    action: list
+    planned_cell: tuple[int, int]
+    flown_cell: tuple[int, int]
+    cost: float
+    late: bool
+    mission_time_s: float
+
+
+@dataclass
+class FlightSummary:
+    """The result of a flight: flown G against the twin's prediction for the same policy."""
+
+    sum_aoi: float
+    predicted_sum_aoi: float
+    late_slots: list[int]
+    mission_seconds: float
+    route: list[list[int]]  # the cells the vehicle was in: L_u(1) .. L_u(tau + 1)
+    schedule_supported: bool
+    mode: str
+    slots: list[SlotLog] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        body = asdict(self)
+        body.pop("slots")
+        return body
+
+
+class _Clock:
+    """Mission time from the vehicle's GLOBAL_POSITION_INT.time_boot_ms (its simulated clock)."""
+
+    def __init__(self):
+        self.start_ms: int | None = None
+        self.last_ms = 0
+
+    def update(self, time_boot_ms: int) -> None:
+        if self.start_ms is None:
+            self.start_ms = time_boot_ms
+        self.last_ms = max(self.last_ms, time_boot_ms)
+
+    @property
+    def seconds(self) -> float:
+        return 0.0 if self.start_ms is None else (self.last_ms - self.start_ms) / 1000.0
+
+
+class Flight:
+    """One flight of `policy` on `model`'s scenario over `link`; `run()` flies it."""
+
+    def __init__(
+        self,
+        model: Model,
+        policy: Policy,
+        link: GroundLink,
+        options: FlightOptions,
+        *,
+        seed: int = 0,
+        recorder=None,
+        log: Callable[[str], None] = print,
+    ):
+        self.model = model
+        self.policy = policy
+        self.link = link
+        self.options = options
+        self.seed = seed
+        self.recorder = recorder
+        self.log = log
+        self.clock = _Clock()
+        self.scenario = model.scenario
+        self.schedule_supported = True
+        self._position_msg = None
+        self._origin: GeoOrigin | None = None
+
+    # --- geometry -----------------------------------------------------------------------------
+    @property
+    def origin(self) -> GeoOrigin:
+        if self._origin is None:
+            raise FlightError("the grid has no geodetic origin yet: no position from the vehicle")
+        return self._origin
+
+    def _anchor_grid(self) -> None:
+        """Place the grid so that the start cell L_i is centred on the vehicle's home (its position now)."""
+        if self.options.origin is not None:
+            self._origin = self.options.origin
+            return
+        self._wait_position(lambda enu, _: True, timeout_s=5.0)
+        msg = self._position_msg
+        home = GeoOrigin(msg.lat / 1e7, msg.lon / 1e7, (msg.alt - msg.relative_alt) / 1000.0)
+        self._origin = grid_origin(self.scenario, home)
+        self.log(
+            f"-- Grid anchored: start cell {list(self.scenario.start)} at the vehicle's home "
+            f"({home.lat_deg:.7f}, {home.lon_deg:.7f})"
+        )
+
+    def _enu_of(self, msg) -> tuple[float, float, float]:
+        if self._origin is None:  # before the grid is anchored positions are only relative
+            return 0.0, 0.0, msg.relative_alt / 1000.0
+        east_m, north_m = geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, self._origin)
+        return east_m, north_m, msg.relative_alt / 1000.0
+
+    def _cell_of_enu(self, east_m: float, north_m: float) -> tuple[int, int]:
+        c, g = self.scenario.cell_size_m, self.scenario.grid_size
+        return (min(max(round(east_m / c), 0), g - 1), min(max(round(north_m / c), 0), g - 1))
+
+    def _distance_to_cell_m(self, enu: tuple[float, float, float], cell: tuple[int, int]) -> float:
+        east_m, north_m = cell_to_enu(cell, self.scenario.cell_size_m)
+        return math.hypot(enu[0] - east_m, enu[1] - north_m)
+
+    def _wall_timeout_s(self, vehicle_s: float) -> float:
+        return vehicle_s / self.options.speedup_hint + 5.0
+
+    # --- telemetry ----------------------------------------------------------------------------
+    def _wait_position(
+        self, until: Callable[[tuple[float, float, float], float], bool], timeout_s: float
+    ) -> tuple[tuple[float, float, float] | None, bool]:
+        """Follow GLOBAL_POSITION_INT until `until(enu, elapsed_vehicle_s)`; (last enu, reached)."""
+        start_ms = None
+        wall_deadline = time.monotonic() + self._wall_timeout_s(timeout_s)
+        last = None if self._position_msg is None else self._enu_of(self._position_msg)
+        with self.link.inbox(("GLOBAL_POSITION_INT",)) as box:
+            while time.monotonic() < wall_deadline:
+                msg = box.get(0.5)
+                if msg is None or msg.get_srcSystem() != self.link.target_system:
+                    continue
+                self._position_msg = msg
+                self.clock.update(msg.time_boot_ms)
+                start_ms = msg.time_boot_ms if start_ms is None else start_ms
+                elapsed_s = (msg.time_boot_ms - start_ms) / 1000.0
+                last = self._enu_of(msg)
+                if until(last, elapsed_s):
+                    return last, True
+                if elapsed_s > timeout_s:
+                    return last, False
+        if last is None:
+            raise LinkError(
+                f"no position from the vehicle at {self.link.url} for {self._wall_timeout_s(timeout_s):.0f} s"
+            )
+        return last, False
+
+    def _battery_pct(self) -> float | None:
+        battery = self.link.telemetry().battery
+        return None if battery is None or battery.remaining_pct is None else float(battery.remaining_pct)
+
+    def _event(self, text: str, level: str = "INFO") -> None:
+        if self.recorder is not None:
+            self.recorder.log_event(text, level=level, mission_time_s=self.clock.seconds)
+
+    # --- phases -------------------------------------------------------------------------------
+    def _prepare(self) -> None:
+        self.log(f"-- Connected to system {self.link.target_system} at {self.link.url}")
+        try:
+            self.link.request_message_interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, TELEMETRY_HZ)
+        except (LinkError, CommandRefused) as exc:  # the vehicle's default rate still serves
+            self.log(f"   note: position rate not set ({exc}); flying on the vehicle's default rate")
+        self._anchor_grid()
+
+    def _arm(self) -> None:
+        self.log("-- GUIDED, arming")
+        self.link.set_mode("GUIDED")
+        self.link.arm()
+        self._event("armed in GUIDED")
+
+    def _armed_then(self, start: Callable[[], None], what: str) -> None:
+        """Arm and `start` the flight; again if the vehicle disarmed itself in between.
+
+        A copter armed on the ground disarms after DISARM_DELAY (10 s; a tenth of a second at
+        100x), which one lost acknowledgement and its 1.5 s retry can outlast.
+        """
+        for attempt in range(1, ARM_ATTEMPTS + 1):
+            self._arm()
+            try:
+                start()
+                return
+            except CommandRefused as refusal:
+                # telemetry lags a heartbeat behind, so the refusal itself is the evidence
+                if attempt == ARM_ATTEMPTS or refusal.result != mavlink.MAV_RESULT_FAILED:
+                    raise
+            self.log(f"   {what} refused, the vehicle may have disarmed on the ground: arming again")
+
+    def _send_takeoff(self) -> None:
+        try:
+            self.link.takeoff(self.scenario.height_m)
+        except CommandRefused:
+            # a retry after a lost acknowledgement is refused by a vehicle already climbing
+            _, climbing = self._wait_position(
+                lambda enu, _: enu[2] > TAKEOFF_TOLERANCE_M, timeout_s=CLIMB_CHECK_S
+            )
+            if not climbing:
+                raise
+
+    def _take_off(self) -> None:
+        height_m = self.scenario.height_m
+        self.log(f"-- Taking off to {height_m:g} m")
+        self._armed_then(self._send_takeoff, "take-off")
+        _, reached = self._wait_position(
+            lambda enu, _: abs(enu[2] - height_m) <= TAKEOFF_TOLERANCE_M, timeout_s=height_m * 2
+        )
+        if not reached:
+            raise FlightError(f"take-off: the vehicle did not reach {height_m:g} m")
+        self._event(f"took off to {height_m:g} m")
+
+    def _land(self) -> None:
+        self.log("-- Landing at the final cell")
+        self.link.land()
+        self._event("landing")
+
+    def _flown_move(self, state: State, flown_cell: tuple[int, int], slot: int) -> int:
+        """The move index that took the UAV from s(n)'s cell to the cell the vehicle reports."""
+        delta = (flown_cell[0] - state.cell[0], flown_cell[1] - state.cell[1])
+        if delta in MOVE_DELTAS:
+            return MOVE_DELTAS.index(delta)
+        raise FlightError(
+            f"slot {slot}: the vehicle is in cell {list(flown_cell)}, not next to "
+            f"{list(state.cell)}: no move of the model gets there in one slot"
+        )
+
+    def _twin_step(self, state: State, move: int, node: int, slot: int) -> tuple[State, float]:
+        action = self.model.encode_action(MOVES[move], node)
+        reason = self.model.why_infeasible(state, action)
+        if reason is not None:
+            raise FlightError(f"slot {slot}: the flown slot is infeasible in the twin: {reason}")
+        return self.model.step(state, action, check=False)
+
+    # --- guided -------------------------------------------------------------------------------
+    def _fly_guided(self, predicted: float) -> FlightSummary:
+        model, opts = self.model, self.options
+        state = model.initial_state()
+        states, slots, late = [state], [], []
+        self.policy.reset(model, self.seed)
+        total = 0.0
+        while not model.done(state):
+            n = state.slot
+            if model.arrived(state):  # data collection is over: the remaining slots only age
+                state, cost = model.step(state, model.encode_action("I", 0))
+                total += cost
+                states.append(state)
+                continue
+            action = self.policy.act(state)
+            move, node = model.decode_action(action)
+            planned = model.cell_of(model.next_cell[model.cell_index(state.cell), move])
+            if node:
+                self._schedule(node, n)
+            lat, lon = cell_to_geodetic(planned, self.scenario.cell_size_m, self.origin)
+            self.link.reposition(lat, lon, self.scenario.height_m)
+            enu, reached = self._wait_position(
+                lambda enu, elapsed: (
+                    elapsed >= opts.slot_min_s
+                    and self._distance_to_cell_m(enu, planned) <= opts.arrival_radius_m
+                ),
+                timeout_s=opts.slot_timeout_s,
+            )
+            flown = self._cell_of_enu(enu[0], enu[1]) if enu is not None else state.cell
+            if not reached:
+                self._late(n, enu, planned, flown)
+                late.append(n)
+            flown_move = self._flown_move(state, flown, n)
+            next_state, cost = self._twin_step(state, flown_move, node, n)
+            total += cost
+            slots.append(
+                SlotLog(
+                    slot=n,
+                    cell=state.cell,
+                    action=model.action_label(action),
+                    planned_cell=planned,
+                    flown_cell=flown,
+                    cost=cost,
+                    late=not reached,
+                    mission_time_s=self.clock.seconds,
+                )
+            )
+            if self.recorder is not None:
+                self.recorder.log_slot(
+                    state,
+                    model.encode_action(MOVES[flown_move], node),
+                    cost,
+                    total,
+                    mission_time_s=self.clock.seconds,
+                    vehicle_enu_m=enu,
+                    vehicle_battery_pct=self._battery_pct(),
+                )
+            self._progress(state, action, flown, total)
+            state = next_state
+            states.append(state)
+        return self._summary(states, slots, late, predicted)
+
+    def _late(self, slot: int, enu, planned: tuple[int, int], flown: tuple[int, int]) -> None:
+        telemetry = self.link.telemetry()
+        if not telemetry.armed:
+            raise FlightError(f"slot {slot}: the vehicle disarmed (mode {telemetry.mode})")
+        self.log(
+            f"   slot {slot}: late: the vehicle is {self._distance_to_cell_m(enu, planned):.1f} m "
+            f"from cell {list(planned)} after {self.options.slot_timeout_s:g} s"
+        )
+        self._event(f"slot {slot}: late, vehicle in cell {list(flown)}", level="WARN")
+
+    def _schedule(self, node: int, slot: int) -> None:
+        if self.schedule_supported:
+            result = self.link.send_schedule(node, slot)
+            if result == mavlink.MAV_RESULT_UNSUPPORTED:
+                self.schedule_supported = False
+                self.log(
+                    "   note: the vehicle answers MAV_CMD_USER_1 UNSUPPORTED (as stock ArduPilot "
+                    "does); the twin applies the schedule on its own from now on"
+                )
+                self._event("schedule command UNSUPPORTED by the vehicle", level="WARN")
+            else:
+                self._event(f"slot {slot}: MAV_CMD_USER_1 node {node} ACCEPTED")
+
+    def _progress(self, state: State, action: int, flown: tuple[int, int], total: float) -> None:
+        move, node = self.model.decode_action(action)
+        what = f"schedule node {node}" if node else "no update"
+        self.log(
+            f"slot {state.slot:>3}/{self.model.tau}  {str(state.cell):<8} {MOVES[move]} -> "
+            f"{str(flown):<8} {what:<15} G so far {total:<8.6g} t = {self.clock.seconds:6.1f} s"
+        )
+
+    # --- mission ------------------------------------------------------------------------------
+    def _fly_mission(self, predicted: float, plan: list[int]) -> FlightSummary:
+        model = self.model
+        # upload before arming: a copter armed on the ground disarms itself after DISARM_DELAY
+        mission = plan_mission(model, plan, self.origin)
+        route, schedule, items, arrival = mission.route, mission.schedule, mission.items, mission.slots
+        self.log(f"-- Uploading the mission: {len(items)} items for {arrival} slots")
+        upload_mission(self.link, items, self.link.target_system, self.link.target_component)
+        self._event(f"mission uploaded ({len(items)} items)")
+        seq_to_slot = waypoint_slots(items)
+        slot_to_seq = {slot: seq for seq, slot in seq_to_slot.items()}
+        self.log("-- AUTO")
+        self._armed_then(self._start_auto, "AUTO")
+        state, states, slots, late, total = model.initial_state(), [model.initial_state()], [], [], 0.0
+        with self.link.inbox(("MISSION_ITEM_REACHED", "MISSION_CURRENT", "GLOBAL_POSITION_INT")) as box:
+            for n in range(1, arrival + 1):
+                target_seq = slot_to_seq.get(n + 1)
+                enu, reached = self._follow_reached(box, target_seq, route[n])
+                flown = self._cell_of_enu(enu[0], enu[1])
+                if not reached:
+                    self._late(n, enu, route[n], flown)
+                    late.append(n)
+                node = schedule[n - 1]
+                next_state, cost = self._twin_step(state, self._flown_move(state, flown, n), node, n)
+                total += cost
+                slots.append(
+                    SlotLog(
+                        slot=n,
+                        cell=state.cell,
+                        action=model.action_label(plan[n - 1]),
+                        planned_cell=route[n],
+                        flown_cell=flown,
+                        cost=cost,
+                        late=not reached,
+                        mission_time_s=self.clock.seconds,
+                    )
+                )
+                if self.recorder is not None:
+                    self.recorder.log_slot(
+                        state,
+                        plan[n - 1],
+                        cost,
+                        total,
+                        mission_time_s=self.clock.seconds,
+                        vehicle_enu_m=enu,
+                        vehicle_battery_pct=self._battery_pct(),
+                    )
+                self._progress(state, plan[n - 1], flown, total)
+                state = next_state
+                states.append(state)
+        while not model.done(state):
+            state, _ = model.step(state, model.encode_action("I", 0))
+            states.append(state)
+        return self._summary(states, slots, late, predicted)
+
+    def _start_auto(self) -> None:
+        self.link.set_mode("AUTO")
+        _, moving = self._wait_position(lambda enu, _: enu[2] > TAKEOFF_TOLERANCE_M, timeout_s=30.0)
+        if not moving:
+            telemetry = self.link.telemetry()
+            if not telemetry.armed:
+                raise CommandRefused(
+                    "AUTO: the vehicle disarmed before taking off",
+                    command=0,
+                    result=mavlink.MAV_RESULT_FAILED,
+                    statustext=(),
+                )
+            raise FlightError("AUTO: the vehicle did not take off within 30 s")
+
+    def _follow_reached(self, box, target_seq: int | None, cell: tuple[int, int]):
+        """Wait until the slot's next waypoint is reached (or, for the last slot, the vehicle is at it).
+
+        Reached means MISSION_ITEM_REACHED for it or a later item, or MISSION_CURRENT past it.
+        """
+        opts = self.options
+        start_ms = None
+        wall_deadline = time.monotonic() + self._wall_timeout_s(opts.slot_timeout_s)
+        enu = None if self._position_msg is None else self._enu_of(self._position_msg)
+        while time.monotonic() < wall_deadline:
+            msg = box.get(0.5)
+            if msg is None or msg.get_srcSystem() != self.link.target_system:
+                continue
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                self._position_msg = msg
+                self.clock.update(msg.time_boot_ms)
+                start_ms = msg.time_boot_ms if start_ms is None else start_ms
+                enu = self._enu_of(msg)
+                at_cell = self._distance_to_cell_m(enu, cell) <= opts.arrival_radius_m
+                if target_seq is None and at_cell:
+                    return enu, True
+                if (msg.time_boot_ms - start_ms) / 1000.0 > opts.slot_timeout_s:
+                    return enu, False
+            elif target_seq is not None and (
+                msg.seq > target_seq or (msg.seq == target_seq and msg.get_type() == "MISSION_ITEM_REACHED")
+            ):
+                # a lost MISSION_ITEM_REACHED is made up for by MISSION_CURRENT moving past the item
+                if self._position_msg is not None:
+                    enu = self._enu_of(self._position_msg)
+                # the reached report can precede the next position message: the waypoint is the cell
+                if enu is None or self._distance_to_cell_m(enu, cell) > self.scenario.cell_size_m / 2:
+                    enu = (*cell_to_enu(cell, self.scenario.cell_size_m), self.scenario.height_m)
+                return enu, True
+        if enu is None:
+            raise LinkError(f"no position from the vehicle at {self.link.url}")
+        return enu, False
+
+    # --- the whole flight ---------------------------------------------------------------------
+    def _summary(self, states, slots, late, predicted) -> FlightSummary:
+        sum_aoi = self.model.sum_aoi_of_states(states)
+        if self.recorder is not None:
+            enu = None if self._position_msg is None else self._enu_of(self._position_msg)
+            self.recorder.log_final(states[-1], sum_aoi, mission_time_s=self.clock.seconds, vehicle_enu_m=enu)
+        return FlightSummary(
+            sum_aoi=sum_aoi,
+            predicted_sum_aoi=predicted,
+            late_slots=late,
+            mission_seconds=self.clock.seconds,
+            route=[list(s.cell) for s in states],
+            mode=self.options.mode,
+            schedule_supported=self.schedule_supported,
+            slots=slots,
+        )
+
+    def run(self) -> FlightSummary:
+        """Fly the whole episode; on any failure or Ctrl-C the vehicle is told to land."""
+        predicted, plan = run_episode(self.model, self.policy, seed=self.seed)
+        self.log(
+            f"-- {self.scenario.name}: policy {self.policy.name} predicts G = {predicted:.6g} "
+            f"in the twin; flying in {self.options.mode} mode"
+        )
+        if self.recorder is not None:
+            self._event(f"policy {self.policy.name} predicts G = {predicted:.6g}")
+        airborne = False
+        try:
+            self._prepare()
+            if self.options.mode == "mission":
+                airborne = True
+                summary = self._fly_mission(predicted, plan)
+            else:
+                self._take_off()
+                airborne = True
+                summary = self._fly_guided(predicted)
+            if self.options.mode == "guided":
+                self._land()
+            else:
+                self.log("-- Landing: the mission's last item")
+        except BaseException as exc:
+            self._event(f"flight stopped: {exc or type(exc).__name__}", level="ERROR")
+            if airborne or self.link.telemetry().armed:
+                self._emergency_land()
+            raise
+        if self.recorder is not None:
+            self.recorder.log_event(f"flown G = {summary.sum_aoi:.6g}, predicted {predicted:.6g}")
+        return summary
+
+    def _emergency_land(self) -> None:
+        self.log("-- Stopping: telling the vehicle to land")
+        try:
+            self.link.set_mode("LAND")
+        except Exception as exc:  # the flight already failed; say so, and keep the first error
+            self.log(f"   could not switch the vehicle to LAND: {exc}")
+
+
+def fly(
+    model: Model,
+    policy: Policy,
+    link: GroundLink,
+    options: FlightOptions = FlightOptions(),
+    *,
+    seed: int = 0,
+    recorder=None,
+    log: Callable[[str], None] = print,
+) -> FlightSummary:
+    """Fly `policy` on `model`'s scenario over `link` (see `Flight`)."""
+    return Flight(model, policy, link, options, seed=seed, recorder=recorder, log=log).run()

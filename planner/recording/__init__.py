@@ -1,0 +1,1 @@
+"""Rerun recordings of flights, evaluations and training runs (`recorder`)."""

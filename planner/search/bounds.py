@@ -1,0 +1,262 @@
+"""Admissible lower bounds on the cost to go, used to prune and rank the searches (`LowerBound`)."""
+
+from __future__ import annotations
+
+import math
+import time
+from fractions import Fraction
+
+import numpy as np
+
+from twin.model import MOVES, Model, State
+
+# Size of one slot's table of the relaxed problem (cells x capped AoI vectors): a few ms per slot.
+RELAXED_TABLE_ENTRIES = 150_000
+# The dual price mu (cost units per quantum): a golden-section search for one common price over
+# 2^-12 .. 2^6 in this many evaluations; then node by node, factors 2^(1/2) down to 2^(1/16);
+# then tables at these multiples of the prices too.
+DUAL_SEARCH_LOG2 = (-12.0, 6.0)
+DUAL_SEARCH_STEPS = 7
+DUAL_NODE_STEP_LOG2 = 0.5
+DUAL_NODE_STEP_MIN_LOG2 = 1.0 / 16
+DUAL_SPREAD = (0.7, 1.4)
+# Float tolerance for costs with irrational weights; stored float32 tables are kept below the truth
+# by this much plus 2^-20 of their value (float32 rounds within 2^-24).
+FLOAT_RTOL = 1e-9
+TABLE_MARGIN = 1e-3
+_NEVER = 1 << 40  # an offset beyond any horizon: the node cannot be updated again
+
+
+class _Expired(Exception):
+    """The deadline passed (turned into a SolverTimeout naming the search and its limit)."""
+
+
+def _check(deadline: float | None) -> None:
+    if deadline is not None and time.perf_counter() > deadline:
+        raise _Expired
+
+
+def cost_units(model: Model) -> tuple[tuple, float, bool]:
+    """(per-node weights in cost units, G per cost unit, integral): integers when lambda_m are rationals."""
+    fractions = [Fraction(w).limit_denominator(1_000_000) for w in model.weights]
+    if all(math.isclose(float(f), w, rel_tol=1e-12) for f, w in zip(fractions, model.weights)):
+        scale = math.lcm(*(f.denominator for f in fractions))
+        ints = [int(f * scale) for f in fractions]
+        common = math.gcd(*ints)
+        ints = [i // common for i in ints]
+        return tuple(ints), float(model.weights[0]) / ints[0], True
+    return tuple(float(w) for w in model.weights), 1.0, False
+
+
+class LowerBound:
+    """An admissible lower bound on the cost to go sum_{k=n..tau} c(k) from states of slot n >= 2.
+
+    The larger of two relaxations, both in cost units (`cost_units`):
+    - rank: in each future slot at most one node is updated, so the nodes updated since slot n have
+      distinct ages >= 1 (the heaviest take the smallest); a node cannot be updated before the UAV
+      can reach a cell whose e_T its battery pays (and from which L_f is still reachable), and
+      until then it ages by eq. (6).
+    - dual (after `add_dual`): the problem without batteries, with AoI capped at K, charging each
+      update mu * e_T; minus mu times the quanta left (Lagrangian relaxation of eq. 5). Solved
+      backwards once into one table per slot; mu is chosen to maximise the bound at the start.
+    """
+
+    def __init__(self, model: Model, weights: tuple):
+        self.model = model
+        self.m = m = model.num_nodes
+        self.tau = model.tau
+        self.weights = np.asarray(weights)
+        self.integral = self.weights.dtype.kind == "i"
+        self.quanta = model.transmit_quanta
+        self.run_total = model.aoi_run_total
+        xs, ys = model.cell_x, model.cell_y
+        self.cell_distance = np.abs(xs[:, None] - xs[None, :]) + np.abs(ys[:, None] - ys[None, :])
+        # ranked[u, t]: sum over offsets 1..t of the least weighted sum of u distinct ages >= 1.
+        smallest = np.sort(self.weights)
+        aoi_floor = int(model.aoi_max.min())
+        self.ranked = np.zeros((m + 1, self.tau + 1), dtype=self.weights.dtype)
+        for u in range(1, m + 1):
+            w_desc = smallest[:u][::-1]
+            for t in range(1, self.tau + 1):
+                ages = np.minimum(np.arange(1, u + 1), min(t + 1, aoi_floor))
+                self.ranked[u, t] = self.ranked[u, t - 1] + (w_desc * ages).sum()
+        self._reach_slot = None
+        self._reach = None
+        self.duals = []  # (mu, tables) of the dual relaxation
+
+    # --- rank relaxation -------------------------------------------------------------------------
+    def _earliest_update(self, slot: int) -> list[np.ndarray]:
+        """Per node, [cell, battery] -> least offset of a slot in which an update could be sent."""
+        if self._reach_slot == slot:
+            return self._reach
+        model = self.model
+        remaining = self.tau - slot + 1
+        dist = self.cell_distance
+        usable = (dist + model.distance_to_final[None, :] <= remaining) & (dist <= remaining - 2)
+        usable[:, model.final_index] = False  # arrival ends data collection
+        reach = []
+        for j in range(self.m):
+            order = np.argsort(self.quanta[:, j], kind="stable")
+            d = np.where(usable[:, order], dist[:, order], _NEVER)
+            best = np.minimum.accumulate(d, axis=1)
+            levels = np.arange(int(model.battery_max[j]) + 1)
+            idx = np.searchsorted(self.quanta[order, j], levels, side="right") - 1
+            table = np.where(idx[None, :] >= 0, best[:, np.maximum(idx, 0)], _NEVER)
+            reach.append(np.minimum(table, remaining - 1))
+        self._reach_slot, self._reach = slot, reach
+        return reach
+
+    def rank(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
+        """The rank relaxation's bound for each state (rows of `aoi` and `battery`)."""
+        remaining = self.tau - slot + 1
+        reach = self._earliest_update(slot)
+        delay = np.stack([reach[j][cell, battery[:, j]] for j in range(self.m)], axis=1)
+        bound = np.zeros(len(cell), dtype=self.weights.dtype)
+        for j in range(self.m):
+            # eq. (6) ageing over offsets 0..delay, before the node can first be updated
+            bound = bound + self.weights[j] * self.run_total[j, aoi[:, j], delay[:, j] + 1]
+        delay = np.sort(delay, axis=1)
+        ends = np.concatenate([delay[:, 1:], np.full((len(cell), 1), remaining - 1)], axis=1)
+        for u in range(1, self.m + 1):
+            start, end = delay[:, u - 1], ends[:, u - 1]
+            span = end > start
+            bound = bound + np.where(span, self.ranked[u, end] - self.ranked[u, start], 0)
+        return bound
+
+    # --- dual (Lagrangian) relaxation ------------------------------------------------------------
+    def add_dual(self, root: State, deadline: float | None = None, refine: bool = False) -> None:
+        """Build the dual tables for states after `root`, with mu maximising the bound at `root`:
+        one price for all nodes; with `refine`, prices refined node by node, and more tables at
+        prices around them (states deeper in the search may be bounded best by another)."""
+        model = self.model
+        cap = max(1, int(round((RELAXED_TABLE_ENTRIES / model.num_cells) ** (1.0 / self.m))))
+        caps = np.minimum(model.aoi_max, cap)
+        if int(np.prod(caps)) < 2:
+            return
+        relaxed = _RelaxedProblem(model, self.weights, caps)
+        root_cell = np.array([model.cell_index(root.cell)])
+        spare = np.asarray(root.battery, dtype=np.float64)
+
+        def value(mu: np.ndarray) -> float:
+            table = relaxed.solve(mu, root.slot, deadline, keep=False)[0]
+            at_root = relaxed.lookup(table, root_cell, np.asarray(root.aoi)[None, :])
+            return float(at_root[0]) - float(mu @ spare)
+
+        # The dual function is concave in mu: golden-section search on log2 of a common price ...
+        lo, hi = DUAL_SEARCH_LOG2
+        ratio = (math.sqrt(5.0) - 1.0) / 2.0
+        ones = np.ones(self.m)
+        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        fa, fb = value(2.0**a * ones), value(2.0**b * ones)
+        for _ in range(DUAL_SEARCH_STEPS - 2):
+            if fa >= fb:
+                hi, b, fb = b, a, fa
+                a = hi - ratio * (hi - lo)
+                fa = value(2.0**a * ones)
+            else:
+                lo, a, fa = a, b, fb
+                b = lo + ratio * (hi - lo)
+                fb = value(2.0**b * ones)
+        best, mu = max((fa, 2.0**a * ones), (fb, 2.0**b * ones), key=lambda f: f[0])
+        # ... then multiplicative coordinate ascent, one node's price at a time.
+        step = DUAL_NODE_STEP_LOG2 if refine and self.m > 1 else 0.0
+        while step >= DUAL_NODE_STEP_MIN_LOG2:
+            improved = False
+            for j in range(self.m):
+                for factor in (2.0**step, 2.0**-step):
+                    trial = mu.copy()
+                    trial[j] *= factor
+                    f = value(trial)
+                    if f > best + 1e-9:
+                        best, mu, improved = f, trial, True
+                        break
+            if not improved:
+                step /= 2
+        self.relaxed, self.first_slot = relaxed, root.slot
+        self.duals = [
+            (mu * f, relaxed.solve(mu * f, root.slot, deadline, keep=True))
+            for f in ((1.0,) + DUAL_SPREAD if refine else (1.0,))
+        ]
+
+    def dual_bound(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
+        """The dual relaxation's bound for each state, the best of its tables (float)."""
+        relaxed = self.relaxed
+        index = relaxed.index(cell, aoi)
+        best = np.max(
+            [tables[slot - self.first_slot][index] - battery @ mu for mu, tables in self.duals], axis=0
+        )
+        return best + relaxed.uncapped_excess(aoi)
+
+    def __call__(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
+        """The bound for each state of slot `slot` (cell indices, AoI and battery rows)."""
+        bound = self.rank(slot, cell, aoi, battery)
+        if self.duals:
+            dual = self.dual_bound(slot, cell, aoi, battery)
+            dual = np.ceil(dual - 1e-6).astype(bound.dtype) if self.integral else dual
+            bound = np.maximum(bound, dual)
+        return bound
+
+
+class _RelaxedProblem:
+    """The twin without batteries, AoI capped at `caps` (eq. 6 commutes with the cap), e_T priced mu."""
+
+    def __init__(self, model: Model, weights: np.ndarray, caps: np.ndarray):
+        self.model = model
+        self.weights = weights.astype(np.float64)
+        self.caps = caps
+        self.strides = np.array([int(np.prod(caps[j + 1 :])) for j in range(len(caps))])
+        size = int(np.prod(caps))
+        ages = np.stack(np.unravel_index(np.arange(size), tuple(caps)), axis=1) + 1  # capped A_m
+        self.slot_cost = ages @ self.weights
+        self.ages = ages
+        # next_index[w]: the capped AoI vector after scheduling w (0: nobody), eq. (6)
+        self.next_index = []
+        aged = np.minimum(ages + 1, caps[None, :])
+        for w in range(len(caps) + 1):
+            after = aged.copy()
+            if w:
+                after[:, w - 1] = 1
+            self.next_index.append((after - 1) @ self.strides)
+        self.allowed = model.transmit_quanta <= model.battery_max[None, :]
+
+    def solve(self, mu: np.ndarray, first_slot: int, deadline: float | None, keep: bool) -> list[np.ndarray]:
+        """Tables V_n[cell, capped AoI index] for n = first_slot..tau (only n = first_slot unless
+        `keep`), float32 kept below the truth."""
+        model = self.model
+        cells = model.num_cells
+        value = np.full((cells + 1, len(self.slot_cost)), np.inf)  # row `cells`: out of reach
+        value[model.final_index] = 0.0
+        tail = np.zeros(len(self.slot_cost))
+        price = np.where(self.allowed, mu[None, :] * model.transmit_quanta, np.inf)
+        tables = []
+        for slot in range(model.tau, first_slot - 1, -1):
+            _check(deadline)
+            neighbours = np.where(model.move_feasible[slot], model.next_cell, cells)
+            nearest = value[neighbours[:, 0]]
+            for v in range(1, len(MOVES)):
+                np.minimum(nearest, value[neighbours[:, v]], out=nearest)
+            best = np.take(nearest, self.next_index[0], axis=1)
+            for w in range(1, len(self.caps) + 1):
+                sent = np.take(nearest, self.next_index[w], axis=1)
+                sent += price[:, w - 1, None]
+                np.minimum(best, sent, out=best)
+            best += self.slot_cost[None, :]
+            value[:cells] = best
+            tail += np.minimum(self.ages + (model.tau - slot), self.caps[None, :]) @ self.weights
+            if slot >= 2:
+                value[model.final_index] = tail
+            if keep or slot == first_slot:
+                # values are >= 0, so this is below by the margin and 2^-20 of the value
+                tables.append((value[:cells] * (1.0 - 2.0**-20) - TABLE_MARGIN).astype(np.float32))
+        return tables[::-1]
+
+    def index(self, cell: np.ndarray, aoi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where states sit in the tables."""
+        return cell, (np.minimum(aoi, self.caps[None, :]) - 1) @ self.strides
+
+    def lookup(self, table: np.ndarray, cell: np.ndarray, aoi: np.ndarray) -> np.ndarray:
+        return table[self.index(cell, aoi)].astype(np.float64)
+
+    def uncapped_excess(self, aoi: np.ndarray) -> np.ndarray:
+        """This slot's cost above the capped one: exact, since c(n) uses A_m(n) as it is."""
+        return (aoi - np.minimum(aoi, self.caps[None, :])) @ self.weights
