@@ -67,8 +67,8 @@ def fly(*args: str, timeout: float = 180, speedup: str = SPEEDUP) -> subprocess.
     )
 
 
-def test_the_main_job_flies_the_shipped_dqn_on_the_embedded_vehicle():
-    """`planner fly --twin` as the README runs it: no policy named, the shipped paper-2 model."""
+def test_the_main_job_flies_the_auto_plan_on_the_embedded_vehicle():
+    """`planner fly --twin` as the README runs it: no policy named, auto (the optimum, 82)."""
     result = subprocess.run(
         PLANNER + ["fly", "--twin", "--speedup", SPEEDUP, "--json"],
         capture_output=True,
@@ -77,8 +77,9 @@ def test_the_main_job_flies_the_shipped_dqn_on_the_embedded_vehicle():
     )
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
-    assert summary["policy"] == "dqn"
+    assert summary["policy"] == "auto"
     assert summary["sum_aoi"] == summary["predicted_sum_aoi"] == 82
+    assert "-- Plan: G = 82" in result.stderr
     assert summary["late_slots"] == []
 
 

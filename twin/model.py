@@ -11,11 +11,12 @@ Actions are integers `move * (M + 1) + node`, with `move` an index into `MOVES` 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from twin.scenario import Scenario
+from twin.scenario import Scenario, ScenarioError
 
 MOVES = ("N", "S", "E", "W", "I")
 # eq. (2): N is +y, S is -y, E is +x, W is -x, I stays.
@@ -24,6 +25,9 @@ IDLE = MOVES.index("I")
 
 # Relative tolerance before the ceiling of eq. (3): 26.000000000004 quanta is 26, not 27.
 QUANTA_RTOL = 1e-9
+
+# The most memory the tables of one scenario may take: half of this machine's, at most 8 GiB.
+MEMORY_LIMIT_CAP_BYTES = 8 << 30
 
 
 class InfeasibleAction(ValueError):
@@ -68,10 +72,56 @@ def theorem1_bounds(num_nodes: int, tau: int, aoi_max: int) -> tuple[float, floa
     return lo, hi
 
 
+def memory_limit_bytes() -> int:
+    """Half of this machine's physical memory, at most `MEMORY_LIMIT_CAP_BYTES`."""
+    try:
+        physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return MEMORY_LIMIT_CAP_BYTES
+    return min(MEMORY_LIMIT_CAP_BYTES, physical // 2)
+
+
+def table_bytes(scenario: Scenario) -> int:
+    """About how much memory planning on `scenario` takes in tables: the model's (moves per slot and
+    cell, quanta per cell and node, AoI run totals), and the searches' (Manhattan distances and
+    their temporaries per pair of cells, earliest updates per cell and battery level)."""
+    cells = scenario.grid_size**2
+    m, tau = scenario.num_nodes, scenario.tau
+    aoi_max = max(n.aoi_max for n in scenario.nodes)
+    battery_max = max(n.battery_quanta for n in scenario.nodes)
+    model = (tau + 2) * cells * 5 * 2 + cells * (5 * 16 + m * 48 + 200) + m * (aoi_max + 1) * (tau + 2) * 8
+    search = cells * cells * 17 + m * cells * (battery_max + 1) * 8
+    return model + search
+
+
+def _size_text(size: float) -> str:
+    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if size < 1024 or unit == "PiB":
+            return f"{size:,.0f} {unit}" if unit == "bytes" else f"{size:,.1f} {unit}"
+        size /= 1024
+    raise AssertionError
+
+
+def check_size(scenario: Scenario) -> None:
+    """Refuse, before any table is allocated, a scenario whose tables would not fit (ScenarioError)."""
+    need, limit = table_bytes(scenario), memory_limit_bytes()
+    if need > limit:
+        g = scenario.grid_size
+        raise ScenarioError(
+            f"scenario {scenario.name!r}: too large to plan here: a {g} x {g} grid ({g * g:,} cells), "
+            f"tau = {scenario.tau}, {scenario.num_nodes} nodes, A_max up to "
+            f"{max(n.aoi_max for n in scenario.nodes):,} and e_max up to "
+            f"{max(n.battery_quanta for n in scenario.nodes):,} quanta need about {_size_text(need)} "
+            f"of tables, more than the {_size_text(limit)} allowed (half this machine's memory, at "
+            "most 8 GiB): use a smaller grid_size, tau, aoi_max or battery_quanta"
+        )
+
+
 class Model:
     """A scenario compiled into tables. Cells are flattened as `x * G + y`."""
 
     def __init__(self, scenario: Scenario):
+        check_size(scenario)  # before any table is allocated
         self.scenario = scenario
         s = scenario
         self.grid_size = g = s.grid_size

@@ -303,6 +303,8 @@ def _build_presets() -> dict[str, Scenario]:
 
 
 PRESETS: dict[str, Scenario] = _build_presets()
+# A scenario is a few hundred bytes of YAML; nothing larger is read into memory.
+MAX_SCENARIO_FILE_BYTES = 1 << 20
 DEFAULT_SCENARIO = "paper-2"
 
 
@@ -319,9 +321,26 @@ def load_scenario(spec: str | Path | Scenario) -> Scenario:
             f"{text}: not a preset name and no such file (`planner scenarios` lists the presets)"
         )
     try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+        size = path.stat().st_size
+        if path.is_file() and size > MAX_SCENARIO_FILE_BYTES:  # read nothing that large
+            raise ScenarioError(
+                f"{path}: {size:,} bytes: expected a scenario YAML file of at most "
+                f"{MAX_SCENARIO_FILE_BYTES:,} bytes"
+            )
+        raw = path.read_bytes()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot be read: {exc.strerror}") from None
+    if b"\0" in raw:
+        raise ScenarioError(f"{path}: not a text file (it holds NUL bytes): expected a scenario YAML file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"{path}: not a text file: byte {raw[exc.start]:#04x} at offset {exc.start} is not "
+            "UTF-8: expected a scenario YAML file"
+        ) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from None
     return scenario_from_dict(data, source=str(path), name=path.stem)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import sys
 
-from planner.cli.errors import EXIT_FLIGHT, EXIT_USAGE, _flight_errors, _user_errors
+from planner.cli.errors import EXIT_FLIGHT, EXIT_USAGE, USER_ERRORS, _flight_errors, _user_errors
 from planner.cli.parser import build_parser
 
 
@@ -29,6 +29,9 @@ def main(argv: list[str] | None = None) -> int:
             "the best G it finds",
             file=sys.stderr,
         )
+        return EXIT_USAGE
+    except USER_ERRORS as exc:  # first: the full list imports torch and rerun, seconds for one line
+        print(f"planner: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except _user_errors() as exc:
         print(f"planner: error: {exc}", file=sys.stderr)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from pathlib import Path
 
 from planner.cli.errors import UsageError
 from twin.model import Model
@@ -90,7 +91,12 @@ def cmd_solve(args) -> int:
 
     model = Model(load_scenario(args.scenario))
     started = time.perf_counter()
-    solution = solve(model, method=args.method, time_limit_s=args.time_limit)
+    auto = None
+    if args.method == "auto":
+        auto = plan_auto(model, args.plan_seconds, _stderr_log)
+        solution = auto.solution
+    else:
+        solution = solve(model, method=args.method, time_limit_s=args.time_limit)
     seconds = time.perf_counter() - started
     pairs = actions_as_pairs(model, solution.actions)
     if args.json:
@@ -101,6 +107,7 @@ def cmd_solve(args) -> int:
                 "method": solution.method,
                 "optimal": solution.optimal,
                 "seconds": seconds,
+                **({} if auto is None else {"reason": auto.reason, "candidates": auto.candidates}),
             }
         )
         return 0
@@ -109,6 +116,8 @@ def cmd_solve(args) -> int:
         f"{model.scenario.name}: sum-AoI G = {_fmt(solution.sum_aoi)}, {kind}, "
         f"{solution.method} in {seconds:.3f} s"
     )
+    if auto is not None:
+        print(f"why: {auto.reason}")
     print("actions: " + json.dumps(pairs))
     return 0
 
@@ -116,8 +125,42 @@ def cmd_solve(args) -> int:
 # --- eval -----------------------------------------------------------------------------------------
 
 
-def make_cli_policy(name: str, model: Model, **kwargs):
-    """A policy from its CLI name: distance, random, exact, beam, dqn (the shipped model), dqn:PATH."""
+# = planner.learning.checkpoint.SHIPPED_DIR, known here without importing torch
+SHIPPED_MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def _stderr_log(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def auto_policy(model: Model, plan_seconds: float | None, log=None):
+    """The `auto` policy, with the shipped DQN as a candidate where one exists for the scenario."""
+    from planner.policies.auto import AutoPolicy
+
+    if plan_seconds is not None and not plan_seconds > 0:
+        raise UsageError(f"--plan-seconds must be a number of seconds > 0, got {plan_seconds:g}")
+    candidates = {}
+    if (SHIPPED_MODELS / f"{model.scenario.name}.pt").exists():
+        from planner.learning.dqn import make_dqn_policy
+
+        candidates["dqn"] = make_dqn_policy("dqn", model.scenario)
+    return AutoPolicy(plan_seconds, candidates=candidates, progress=log)
+
+
+def plan_auto(model: Model, plan_seconds: float | None, log):
+    """`auto`'s plan from s(1), its progress on `log`: the `AutoSolution` (what won and why)."""
+    policy = auto_policy(model, plan_seconds, log)
+    log(f"-- Planning {model.scenario.name} (auto, budget {plan_seconds:g} s)")
+    policy.reset(model)
+    return policy.last
+
+
+def make_cli_policy(name: str, model: Model, plan_seconds: float | None = None, log=None, **kwargs):
+    """A policy from its CLI name: auto, distance, random, exact, beam, dqn (the shipped model), dqn:PATH."""
+    if name == "auto":
+        from planner.search.auto import DEFAULT_PLAN_SECONDS
+
+        return auto_policy(model, DEFAULT_PLAN_SECONDS if plan_seconds is None else plan_seconds, log)
     if name == "dqn" or name.startswith("dqn:"):
         from planner.learning.dqn import make_dqn_policy
 
@@ -134,7 +177,7 @@ def cmd_eval(args) -> int:
     from planner.policies.evaluate import DEFAULT_EPISODES, evaluate
 
     model = Model(load_scenario(args.scenario))
-    policy = make_cli_policy(args.policy, model)
+    policy = make_cli_policy(args.policy, model, args.plan_seconds, _stderr_log)
     episodes = args.episodes or DEFAULT_EPISODES.get(args.policy, 1)
     bar = None
     if episodes > 1 and not args.json:
@@ -186,12 +229,9 @@ def cmd_fly(args) -> int:
     if not args.twin:
         raise UsageError("ground-node state (AoI, batteries) comes only from the twin for now: add --twin")
     model = Model(load_scenario(args.scenario))
-    policy = make_cli_policy(args.policy or default_fly_policy(model), model)
-    log = (
-        (lambda line: print(line, file=sys.stderr, flush=True))
-        if args.json
-        else (lambda line: print(line, flush=True))
-    )
+    log = _stderr_log if args.json else (lambda line: print(line, flush=True))
+    policy = make_cli_policy(args.policy or default_fly_policy(model), model, args.plan_seconds, log)
+    _plan_before_flight(model, policy, args.seed, log)
     with ExitStack() as stack:
         url = args.connect
         if url is None:
@@ -245,10 +285,22 @@ def _cmd_reproduce(args) -> int:
 
 
 def default_fly_policy(model: Model) -> str:
-    """dqn where a model is shipped for the scenario, else the exact optimum."""
-    from planner.learning.checkpoint import SHIPPED_DIR
+    """auto: the best plan in the budget (the shipped DQN among its candidates where there is one)."""
+    return "auto"
 
-    return "dqn" if (SHIPPED_DIR / f"{model.scenario.name}.pt").exists() else "exact"
+
+def _plan_before_flight(model: Model, policy, seed: int, log) -> None:
+    """Plan before any vehicle is started: a planning failure never leaves one flying."""
+    if getattr(policy, "name", "") == "auto":
+        log(f"-- Planning {model.scenario.name} (auto, budget {policy.seconds:g} s)")
+    started = time.perf_counter()
+    policy.reset(model, seed)  # a planning policy plans here, once per scenario
+    last = getattr(policy, "last", None)
+    if last is not None:
+        log(
+            f"-- Plan: G = {_fmt(last.sum_aoi)} by {last.solution.method} in "
+            f"{time.perf_counter() - started:.1f} s: {last.reason}"
+        )
 
 
 def cmd_plan(args) -> int:
@@ -257,7 +309,8 @@ def cmd_plan(args) -> int:
     from planner.policies.base import run_episode
 
     model = Model(load_scenario(args.scenario))
-    policy = make_cli_policy(args.policy, model)
+    policy = make_cli_policy(args.policy, model, args.plan_seconds, _stderr_log)
+    _plan_before_flight(model, policy, args.seed, _stderr_log)
     sum_aoi, actions = run_episode(model, policy, seed=args.seed)
     mission = plan_mission(model, actions, grid_origin(model.scenario, args.home))
     write_wpl(args.out, mission.items)

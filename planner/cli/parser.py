@@ -33,6 +33,22 @@ def _add_recording_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_plan_seconds(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--plan-seconds",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="the auto policy's planning budget (default 10): the exact optimum where it is "
+        "proven in time, else the best plan of the shipped DQN, the beam search, tours and local search",
+    )
+
+
+POLICY_HELP = (
+    "auto (the default: the best plan found within --plan-seconds), distance, random, exact, beam, "
+    "dqn (the model shipped for the scenario) or dqn:PATH (a checkpoint of `planner train`)"
+)
+
 SCENARIO_HELP = "a preset name (`planner scenarios` lists them) or a path to a scenario YAML file"
 
 
@@ -121,7 +137,14 @@ def build_parser() -> argparse.ArgumentParser:
         "proof), for instances too large for the exact solver.",
     )
     p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
-    p.add_argument("--method", choices=["exact", "beam"], default="exact", help="exact (default) or beam")
+    p.add_argument(
+        "--method",
+        choices=["auto", "exact", "beam"],
+        default="auto",
+        help="auto (default: the best plan within --plan-seconds, saying which candidate won and "
+        "why), exact or beam",
+    )
+    _add_plan_seconds(p)
     p.add_argument(
         "--time-limit",
         type=float,
@@ -140,13 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run POLICY in the twin and report the mean and spread of G.",
     )
     p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
-    p.add_argument(
-        "--policy",
-        required=True,
-        metavar="POLICY",
-        help="distance, random, exact, beam, dqn (the model shipped for the scenario) "
-        "or dqn:PATH (a checkpoint of `planner train`)",
-    )
+    p.add_argument("--policy", default="auto", metavar="POLICY", help=POLICY_HELP)
+    _add_plan_seconds(p)
     p.add_argument(
         "--episodes",
         type=int,
@@ -297,13 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
         "connects (ArduPilot SITL: tcp:127.0.0.1:5760), udpin:HOST:PORT listens "
         "(MAVProxy's output, 14550), udpout:HOST:PORT sends first",
     )
-    p.add_argument(
-        "--policy",
-        default=None,
-        metavar="POLICY",
-        help="distance, random, exact, beam, dqn or dqn:PATH (default: dqn where a "
-        "model is shipped for the scenario, else exact)",
-    )
+    p.add_argument("--policy", default=None, metavar="POLICY", help=POLICY_HELP)
+    _add_plan_seconds(p)
     p.add_argument(
         "--mode",
         choices=["guided", "mission"],
@@ -344,9 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
         "MAV_CMD_DO_SEND_SCRIPT_MESSAGE (217) items, land.",
     )
     p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
-    p.add_argument(
-        "--policy", default="exact", metavar="POLICY", help="distance, random, exact (default) or beam"
-    )
+    p.add_argument("--policy", default="auto", metavar="POLICY", help=POLICY_HELP)
+    _add_plan_seconds(p)
     p.add_argument("--out", required=True, metavar="FILE.waypoints", help="the file to write")
     p.add_argument(
         "--home",

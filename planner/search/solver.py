@@ -105,6 +105,7 @@ class _Search:
     width: int | None
     best_cost: float  # states that cannot get below this are pruned
     deadline: float | None
+    state_budget: int | None = None  # the exact search gives up past this many states expanded
 
     def run(self) -> tuple[list[int] | None, float, bool, int]:
         """(actions or None if nothing beat best_cost, their cost, no state dropped by width, expanded)."""
@@ -130,6 +131,8 @@ class _Search:
         for slot in range(self.root.slot, model.tau + 1):
             _check(self.deadline)
             expanded += len(cell)
+            if self.state_budget is not None and expanded > self.state_budget:
+                raise SolverTimeout(f"the exact search would expand more than {self.state_budget:,} states")
             quanta = model.transmit_quanta[cell]
             slot_cost = cost + aoi @ weights  # eq. (7): c(n) from A_m(n)
             # the M + 1 schedules of each state: w = 0 (nobody) or node w
@@ -331,14 +334,16 @@ def solve_exact(
     time_limit_s: float | None = None,
     upper_bound: float | None = None,
     beam_width: int = DEFAULT_BEAM_WIDTH,
+    state_budget: int | None = None,
 ) -> Solution:
     """The optimal schedule from `state` (default s(1)) by dynamic programming with dominance and
-    bound pruning. Raises SolverTimeout past `time_limit_s`, or when one slot would need more than
-    EXACT_STATE_LIMIT states. `upper_bound`: a G known to be achievable (default: the beam
-    searches' of `beam_width`)."""
+    bound pruning. Raises SolverTimeout past `time_limit_s`, when one slot would need more than
+    EXACT_STATE_LIMIT states, or past `state_budget` states expanded by the exact pass (a limit
+    that, unlike time, gives the same answer on every machine). `upper_bound`: a G known to be
+    achievable (default: the beam searches' of `beam_width`)."""
 
     def search(state: State, deadline: float | None) -> tuple[list[int], bool, int]:
-        actions, expanded = _exact(model, state, upper_bound, beam_width, deadline)
+        actions, expanded = _exact(model, state, upper_bound, beam_width, deadline, state_budget)
         return actions, True, expanded
 
     return _solve(model, state, "exact", time_limit_s, search)
@@ -353,7 +358,12 @@ def solve_best_known(model: Model, exact_time_limit_s: float) -> Solution:
 
 
 def _exact(
-    model: Model, state: State, upper_bound: float | None, beam_width: int, deadline: float | None
+    model: Model,
+    state: State,
+    upper_bound: float | None,
+    beam_width: int,
+    deadline: float | None,
+    state_budget: int | None = None,
 ) -> tuple[list[int], int]:
     """(optimal actions, states expanded) of `solve_exact`."""
     weights, unit, integral = cost_units(model)
@@ -368,7 +378,7 @@ def _exact(
     else:
         bound.add_dual(state, deadline, refine=True)
         best = _upper_units(upper_bound, unit, integral)
-    actions, _, _, more = _Search(model, state, bound, None, best, deadline).run()
+    actions, _, _, more = _Search(model, state, bound, None, best, deadline, state_budget).run()
     if actions is None:  # nothing beat the beam searches' schedule: it was optimal
         actions = incumbent
     if actions is None:

@@ -1,0 +1,183 @@
+"""`auto`: the best plan the searches find within a budget, and which candidate won and why.
+
+Candidates, in this order, each only improving the best so far:
+1. a fallback that is always feasible (straight to L_f, each slot the stalest node its battery
+   pays): `auto` never fails on a valid scenario;
+2. plans handed in (`seeds`, e.g. the shipped DQN's, played by the policy layer above);
+3. the beam search (`solve_beam`) at a width sized to the budget;
+4. cyclic tours of the nodes, scheduled by the DP (`planner.search.tours`);
+5. the exact search, pruned by the best G so far: where it ends in budget, the plan is optimal;
+6. local search around the best plan (`planner.search.local`) for the rest of the budget.
+
+The budget is wall time (`seconds`: flights, `planner solve`) or, for results that must not depend
+on the machine (`seconds=None`: the sweep's `bound: auto`), fixed state counts and widths.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.search.bounds import LowerBound, _Expired, cost_units
+from planner.search.local import improve
+from planner.search.solver import Solution, SolverTimeout, _Search, _sum_aoi_from, _trivial, solve_exact
+from planner.search.tours import tour_moves, tour_seeds
+from twin.model import Model, State
+
+DEFAULT_PLAN_SECONDS = 10.0
+# Shares of a wall-time budget: beam (two passes), dual tables, tours, exact; local search has what is left.
+BEAM_SHARE, DUAL_SHARE, TOURS_SHARE, EXACT_SHARE = 0.25, 0.25, 0.1, 0.25
+# Beam widths by budget: about this many states per slot per second of its share.
+BEAM_WIDTH_PER_SECOND, BEAM_WIDTH_MIN, BEAM_WIDTH_MAX = 300, 50, 3000
+# The exact search is tried only where its slot arrays stay small (states x children x 2M ints),
+# and, with a wall-time budget, where it can end in seconds (it proves tau = 40 in about 40 s).
+EXACT_MAX_NODES = 4
+EXACT_MAX_SLOTS = 40
+# The deterministic budget (seconds=None): beam width, exact and local-search states.
+FIXED_BEAM_WIDTH = 1000
+FIXED_EXACT_STATES = 3_000_000
+FIXED_LOCAL_STATES = 2_000_000
+
+
+@dataclass
+class AutoSolution:
+    """The winner as a `Solution` (method: the candidate's name) and every candidate's G."""
+
+    solution: Solution
+    candidates: dict[str, float] = field(default_factory=dict)
+    reason: str = ""
+
+    @property
+    def sum_aoi(self) -> float:
+        return self.solution.sum_aoi
+
+    @property
+    def actions(self) -> list[int]:
+        return self.solution.actions
+
+
+def fallback_plan(model: Model, state: State) -> list[int]:
+    """Always feasible: straight for L_f, each slot the stalest node (weighted) its battery pays."""
+    moves = tour_moves(model, state, [model.scenario.final])
+    actions, s = [], state
+    for move in moves:
+        mask = model.schedule_mask(s)
+        stale = [model.weights[j] * s.aoi[j] if mask[j + 1] else -1.0 for j in range(model.num_nodes)]
+        node = int(np.argmax(stale)) + 1 if max(stale) > 0 else 0
+        action = model.encode_action(int(move), node)
+        actions.append(action)
+        s, _ = model.step(s, action)
+    return actions + [model.encode_action("I", 0)] * (model.tau - state.slot + 1 - len(actions))
+
+
+def solve_auto(
+    model: Model,
+    state: State | None = None,
+    *,
+    seconds: float | None = DEFAULT_PLAN_SECONDS,
+    seeds: dict[str, list[int]] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> AutoSolution:
+    """The best plan from `state` (default s(1)) within the budget (see the module docstring)."""
+    started = time.perf_counter()
+    state = state or model.initial_state()
+    say = progress or (lambda line: None)
+    trivial = _trivial(model, state, "auto", started)
+    if trivial is not None:
+        return AutoSolution(trivial, {"trivial": trivial.sum_aoi}, "nothing is left to decide")
+    deadline = None if seconds is None else started + seconds
+
+    def until(share: float) -> float | None:
+        return None if deadline is None else min(deadline, time.perf_counter() + share * seconds)
+
+    candidates: dict[str, float] = {}
+    best_actions, best_g, best_name = fallback_plan(model, state), math.inf, "fallback"
+    best_g = _sum_aoi_from(model, state, best_actions)
+    candidates["fallback"] = best_g
+
+    def offer(name: str, actions: list[int] | None) -> None:
+        nonlocal best_actions, best_g, best_name
+        if actions is None:
+            return
+        g = _sum_aoi_from(model, state, actions)  # checked: every candidate is replayed in the twin
+        candidates[name] = min(g, candidates.get(name, math.inf))
+        if g < best_g - 1e-9 * max(1.0, abs(best_g)):
+            best_actions, best_g, best_name = actions, g, name
+            say(f"   {name}: G = {g:.6g}  ({time.perf_counter() - started:.1f} s)")
+
+    for name, actions in (seeds or {}).items():
+        offer(name, actions)
+
+    weights, unit, integral = cost_units(model)
+    bound = LowerBound(model, weights)
+    # 3. the beam search, ranked by the rank bound, then again with the dual bound (the second
+    # pass and the local search are much better for the dual bound; its tables cost seconds)
+    width = (
+        FIXED_BEAM_WIDTH
+        if seconds is None
+        else int(np.clip(BEAM_WIDTH_PER_SECOND * BEAM_SHARE * seconds, BEAM_WIDTH_MIN, BEAM_WIDTH_MAX))
+    )
+    try:
+        found, _, complete, _ = _Search(model, state, bound, width, math.inf, until(BEAM_SHARE * 0.4)).run()
+        offer("beam", found)
+        if complete:  # the width never bound: that beam was the exact search
+            reason = "the beam never dropped a state: it was the exact search"
+            return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
+        bound.add_dual(state, until(DUAL_SHARE))
+        target = round(best_g / unit) if integral else best_g / unit
+        found = _Search(model, state, bound, width, target, until(BEAM_SHARE * 0.6)).run()[0]
+        offer("beam", found)
+    except _Expired:
+        say(f"   beam (width {width}): out of its share of the budget")
+    # 4. tours
+    try:
+        for seed in tour_seeds(model, state, deadline=until(TOURS_SHARE), bound=bound)[:1]:
+            offer("tours", seed.actions)
+    except _Expired:
+        pass
+    # 5. the exact search, pruned by the best G so far
+    if model.num_nodes <= EXACT_MAX_NODES and (seconds is None or model.tau - state.slot < EXACT_MAX_SLOTS):
+        try:
+            exact = solve_exact(
+                model,
+                state,
+                upper_bound=best_g,
+                time_limit_s=None if seconds is None else EXACT_SHARE * seconds,
+                state_budget=FIXED_EXACT_STATES if seconds is None else None,
+            )
+            if exact.sum_aoi < best_g - 1e-9 * max(1.0, abs(best_g)):
+                offer("exact", exact.actions)
+            reason = f"the exact search proved it optimal in {exact.seconds:.1f} s"
+            return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
+        except SolverTimeout as exc:
+            say(f"   exact: not proven in budget ({exc})")
+    # 6. local search around the best plan
+    local = improve(
+        model,
+        state,
+        best_actions,
+        deadline=deadline,
+        state_budget=FIXED_LOCAL_STATES if seconds is None else None,
+        bound=bound,
+        progress=lambda g: say(f"   local search: G = {g:.6g}  ({time.perf_counter() - started:.1f} s)"),
+    )
+    if local.improvements:
+        candidates["local search"] = local.sum_aoi
+        best_actions, best_g = local.actions, local.sum_aoi
+        best_name = f"local search from {best_name}"
+    return _finish(model, state, best_actions, best_name, candidates, started, False, "")
+
+
+def _finish(model, state, actions, name, candidates, started, optimal, reason) -> AutoSolution:
+    g = _sum_aoi_from(model, state, actions)
+    others = ", ".join(f"{k} {v:.6g}" for k, v in candidates.items() if not name.endswith(k))
+    if not reason:
+        reason = f"the least G among the candidates ({others}); not proven optimal"
+    elif others:
+        reason += f" (candidates: {others})"
+    solution = Solution(g, actions, name, optimal, time.perf_counter() - started, 0)
+    return AutoSolution(solution, candidates, reason)

@@ -1,0 +1,138 @@
+"""Local search around a plan: the DP re-solves a corridor of cells around the plan's route.
+
+A neighbourhood of a plan is the twin restricted to a corridor: in slots lo..hi the UAV may be in
+any cell within `radius` (Manhattan) of the plan's cell in that slot, elsewhere only in the plan's
+cell; the schedule (who sends when) is free in every slot. The plan itself lies in the corridor, so
+the search (`_Search` of `planner.search.solver`, on a copy of the model whose `move_feasible` is
+masked) pruned by the plan's G returns a strictly better plan or nothing: the result only improves.
+The bound of the whole twin stays admissible in a corridor (a corridor only removes choices).
+
+`improve` cycles windows (whole route at radius 0, i.e. the schedule alone; then sliding windows of
+growing radius) until a cycle brings nothing, the deadline passes or the state budget is spent.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.search.bounds import LowerBound, _Expired, cost_units
+from planner.search.solver import _Search, _sum_aoi_from
+from twin.model import Model, State
+
+# States kept per slot in a corridor search: a corridor holds few cells, so few states suffice.
+CORRIDOR_WIDTH = 400
+# Windows of this share of the slots left, slid by half their length; radius 1, then 2, then 3.
+WINDOW_FRACTIONS = (0.25, 0.5)
+RADII = (1, 2, 3)
+
+
+@dataclass
+class LocalResult:
+    actions: list[int]
+    sum_aoi: float
+    improvements: int
+    searches: int
+    states_expanded: int
+    budget_spent: bool  # stopped by the deadline or the state budget, not by a fruitless cycle
+
+
+def route_cells(model: Model, state: State, actions: list[int]) -> np.ndarray:
+    """The plan's cell index in slots state.slot..tau + 1 (index 0 is state.slot)."""
+    cells = [model.cell_index(state.cell)]
+    for action in actions:
+        move, _ = model.decode_action(action)
+        cells.append(int(model.next_cell[cells[-1], move]))
+    return np.array(cells[: model.tau - state.slot + 2])
+
+
+def corridor_model(model: Model, first_slot: int, route: np.ndarray, lo: int, hi: int, radius: int) -> Model:
+    """A shallow copy of `model` whose moves stay in the corridor (see the module's docstring)."""
+    allowed = np.zeros((model.tau + 2, model.num_cells), dtype=bool)
+    for k, cell in enumerate(route):
+        slot = first_slot + k
+        r = radius if lo <= slot <= hi else 0
+        near = np.abs(model.cell_x - model.cell_x[cell]) + np.abs(model.cell_y - model.cell_y[cell])
+        allowed[slot] = near <= r
+    restricted = copy.copy(model)
+    # move_feasible[n, c, v]: the cell after the move, in slot n + 1, must be in the corridor
+    after = allowed[np.minimum(np.arange(model.tau + 2) + 1, model.tau + 1)]
+    restricted.move_feasible = model.move_feasible & after[:, model.next_cell]
+    return restricted
+
+
+def _windows(first_slot: int, tau: int) -> list[tuple[int, int, int]]:
+    """(lo, hi, radius) of one cycle: the schedule alone, then sliding windows."""
+    span = tau - first_slot + 1
+    found = [(first_slot, tau, 0)]
+    for radius in RADII:
+        for fraction in WINDOW_FRACTIONS:
+            length = max(4, int(round(span * fraction)))
+            step = max(2, length // 2)
+            for lo in range(first_slot, tau + 1, step):
+                found.append((lo, min(tau, lo + length - 1), radius))
+                if lo + length - 1 >= tau:
+                    break
+    return found
+
+
+def improve(
+    model: Model,
+    state: State,
+    actions: list[int],
+    *,
+    deadline: float | None = None,
+    state_budget: int | None = None,
+    width: int = CORRIDOR_WIDTH,
+    bound: LowerBound | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> LocalResult:
+    """`actions` (a feasible plan from `state`) improved by corridor searches (module docstring)."""
+    weights, unit, integral = cost_units(model)
+    bound = bound or LowerBound(model, weights)
+    best = _sum_aoi_from(model, state, actions)
+    improvements = searches = expanded = 0
+    stale = 0  # windows tried since the last improvement
+    while True:
+        windows = _windows(state.slot, model.tau)
+        for lo, hi, radius in windows:
+            if (deadline is not None and time.perf_counter() > deadline) or (
+                state_budget is not None and expanded >= state_budget
+            ):
+                return LocalResult(actions, best, improvements, searches, expanded, True)
+            route = route_cells(model, state, actions)
+            # start the search at the window: the plan's prefix before it is kept as it is
+            root, prefix = state, []
+            if lo > state.slot:
+                prefix = actions[: lo - state.slot]
+                states, _ = model.rollout(prefix, state)
+                root = states[-1]
+                if model.arrived(root) or model.done(root):
+                    stale += 1
+                    continue
+            restricted = corridor_model(model, state.slot, route, lo, hi, radius)
+            target = round(best / unit) if integral else best / unit * (1.0 - 1e-12)
+            search = _Search(restricted, root, bound, width, target, deadline)
+            try:
+                found, _, _, more = search.run()
+            except _Expired:
+                return LocalResult(actions, best, improvements, searches, expanded, True)
+            searches += 1
+            expanded += more
+            if found is not None:
+                candidate = prefix + found
+                g = _sum_aoi_from(model, state, candidate)  # checked against the full model
+                if g < best - 1e-9 * max(1.0, abs(best)):
+                    actions, best = candidate, g
+                    improvements += 1
+                    stale = 0
+                    if progress is not None:
+                        progress(best)
+                    continue
+            stale += 1
+            if stale >= len(windows):
+                return LocalResult(actions, best, improvements, searches, expanded, False)
