@@ -10,8 +10,10 @@ import sys
 import time
 
 import pytest
+from hypothesis import HealthCheck, given, settings
 
 from mission.relay import LossyRelay
+from tests.test_baselines import small_scenarios
 from twin.vehicle import EmbeddedVehicle
 
 SPEEDUP = "100"
@@ -271,3 +273,39 @@ def test_a_recorded_flight_holds_the_twins_aoi_and_battery_every_schedule_and_en
     trajectory = rows(rrd, "world/trajectory", "LineStrips3D:strips")[-1][1][0]
     assert trajectory[-1][:2] == [1000.0, 500.0]  # L_f = (10, 5) with 100 m cells
     assert len(rows(rrd, "world/vehicle", "Points3D:positions")) == model.tau + 1
+
+
+@settings(
+    max_examples=4,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+@given(scenario=small_scenarios())
+def test_fly_exits_0_on_any_valid_scenario_with_the_default_auto_policy(scenario, tmp_path):
+    """The main job on a user's own field: no policy named, a small budget, the embedded vehicle."""
+    path = tmp_path / "mine.yaml"
+    path.write_text(scenario.to_yaml())
+    result = subprocess.run(
+        PLANNER + ["fly", str(path), "--twin", "--speedup", SPEEDUP, "--plan-seconds", "0.5", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["policy"] == "auto"
+    assert summary["sum_aoi"] == pytest.approx(summary["predicted_sum_aoi"])
+    # planning came before the vehicle: the plan's line precedes the vehicle's
+    assert result.stderr.index("-- Plan: G =") < result.stderr.index("-- Embedded vehicle")
+
+
+@pytest.mark.parametrize("name", ["examples/field-15x15.yaml", "examples/field-30x30.yaml"])
+def test_fly_exits_0_on_the_issue_fields(name):
+    result = subprocess.run(
+        PLANNER + ["fly", name, "--twin", "--speedup", "200", "--plan-seconds", "2", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["policy"] == "auto"

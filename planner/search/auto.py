@@ -4,8 +4,8 @@ Candidates, in this order, each only improving the best so far:
 1. a fallback that is always feasible (straight to L_f, each slot the stalest node its battery
    pays): `auto` never fails on a valid scenario;
 2. plans handed in (`seeds`, e.g. the shipped DQN's, played by the policy layer above);
-3. the beam search (`solve_beam`) at a width sized to the budget;
-4. cyclic tours of the nodes, scheduled by the DP (`planner.search.tours`);
+3. cyclic tours of the nodes, scheduled by the DP (`planner.search.tours`), shortest first;
+4. the beam search, widths doubling while its share of the budget lasts;
 5. the exact search, pruned by the best G so far: where it ends in budget, the plan is optimal;
 6. local search around the best plan (`planner.search.local`) for the rest of the budget.
 
@@ -22,25 +22,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.search.bounds import LowerBound, _Expired, cost_units
+from planner.search.bounds import _Expired, cost_units
 from planner.search.local import improve
+from planner.search.rows import RowBound
 from planner.search.solver import Solution, SolverTimeout, _Search, _sum_aoi_from, _trivial, solve_exact
 from planner.search.tours import tour_moves, tour_seeds
 from twin.model import Model, State
 
 DEFAULT_PLAN_SECONDS = 10.0
-# Shares of a wall-time budget: beam (two passes), dual tables, tours, exact; local search has what is left.
-BEAM_SHARE, DUAL_SHARE, TOURS_SHARE, EXACT_SHARE = 0.25, 0.25, 0.1, 0.25
-# Beam widths by budget: about this many states per slot per second of its share.
-BEAM_WIDTH_PER_SECOND, BEAM_WIDTH_MIN, BEAM_WIDTH_MAX = 300, 50, 3000
-# The exact search is tried only where its slot arrays stay small (states x children x 2M ints),
-# and, with a wall-time budget, where it can end in seconds (it proves tau = 40 in about 40 s).
+# Shares of a wall-time budget: beam passes, dual tables, tours, exact; local search has what is left.
+BEAM_SHARE, DUAL_SHARE, TOURS_SHARE, EXACT_SHARE = 0.3, 0.3, 0.15, 0.15
+# Beam widths: doubling from the first while the share lasts, up to the solver's default.
+BEAM_WIDTH_START, BEAM_WIDTH_MAX = 50, 3200
+# The exact search is tried only where its slot arrays stay small (states x children x 2M ints)
+# and it can end in seconds or a million states (it proves tau = 40 in about 40 s; at tau = 100 it
+# passes 3M states in one slot after a minute).
 EXACT_MAX_NODES = 4
 EXACT_MAX_SLOTS = 40
-# The deterministic budget (seconds=None): beam width, exact and local-search states.
-FIXED_BEAM_WIDTH = 1000
-FIXED_EXACT_STATES = 3_000_000
-FIXED_LOCAL_STATES = 2_000_000
+# The deterministic budget (seconds=None): the widest beam, exact and local-search states.
+FIXED_BEAM_WIDTH = 800
+FIXED_EXACT_STATES = 1_000_000
+FIXED_LOCAL_STATES = 500_000
 
 
 @dataclass
@@ -113,34 +115,38 @@ def solve_auto(
         offer(name, actions)
 
     weights, unit, integral = cost_units(model)
-    bound = LowerBound(model, weights)
-    # 3. the beam search, ranked by the rank bound, then again with the dual bound (the second
-    # pass and the local search are much better for the dual bound; its tables cost seconds)
-    width = (
-        FIXED_BEAM_WIDTH
-        if seconds is None
-        else int(np.clip(BEAM_WIDTH_PER_SECOND * BEAM_SHARE * seconds, BEAM_WIDTH_MIN, BEAM_WIDTH_MAX))
-    )
+    bound = RowBound(model, weights)
+    # the dual bound first: it ranks the tours' schedules, the beam and the local search far better
     try:
-        found, _, complete, _ = _Search(model, state, bound, width, math.inf, until(BEAM_SHARE * 0.4)).run()
-        offer("beam", found)
-        if complete:  # the width never bound: that beam was the exact search
-            reason = "the beam never dropped a state: it was the exact search"
-            return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
         bound.add_dual(state, until(DUAL_SHARE))
-        target = round(best_g / unit) if integral else best_g / unit
-        found = _Search(model, state, bound, width, target, until(BEAM_SHARE * 0.6)).run()[0]
-        offer("beam", found)
     except _Expired:
-        say(f"   beam (width {width}): out of its share of the budget")
-    # 4. tours
+        say("   dual bound: out of its share of the budget (the searches rank by the rank bound)")
+    # 3. tours (first: on large fields they are the best seed, and cheap)
     try:
         for seed in tour_seeds(model, state, deadline=until(TOURS_SHARE), bound=bound)[:1]:
             offer("tours", seed.actions)
     except _Expired:
         pass
+    # 4. the beam search: widths doubling from BEAM_WIDTH_START while its share lasts (a pass cut
+    # by the deadline is dropped, the last whole one kept), each pruned by the best G so far
+    beam_deadline = until(BEAM_SHARE)
+    width, widest = BEAM_WIDTH_START, None
+    while width <= (FIXED_BEAM_WIDTH if seconds is None else BEAM_WIDTH_MAX):
+        # pruned by the best G: an exhaustive pass that finds nothing better proves it optimal
+        target = round(best_g / unit) if integral else best_g / unit
+        try:
+            found, _, complete, _ = _Search(model, state, bound, width, target, beam_deadline).run()
+        except _Expired:
+            break
+        offer("beam", found)
+        widest = width
+        if complete:  # the width never bound: that beam was the exact search
+            reason = "the beam never dropped a state: it was the exact search"
+            return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
+        width *= 2
+    say(f"   beam: widest whole pass {widest} states per slot")
     # 5. the exact search, pruned by the best G so far
-    if model.num_nodes <= EXACT_MAX_NODES and (seconds is None or model.tau - state.slot < EXACT_MAX_SLOTS):
+    if model.num_nodes <= EXACT_MAX_NODES and model.tau - state.slot < EXACT_MAX_SLOTS:
         try:
             exact = solve_exact(
                 model,

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.search.bounds import LowerBound, _Expired, cost_units
+from planner.search.rows import RowBound
 from planner.search.solver import _Search, _sum_aoi_from
 from twin.model import Model, State
 
@@ -93,7 +94,7 @@ def improve(
 ) -> LocalResult:
     """`actions` (a feasible plan from `state`) improved by corridor searches (module docstring)."""
     weights, unit, integral = cost_units(model)
-    bound = bound or LowerBound(model, weights)
+    bound = bound or RowBound(model, weights)
     best = _sum_aoi_from(model, state, actions)
     improvements = searches = expanded = 0
     stale = 0  # windows tried since the last improvement

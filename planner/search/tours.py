@@ -21,13 +21,14 @@ import numpy as np
 
 from planner.search.bounds import LowerBound, _Expired, cost_units
 from planner.search.local import corridor_model, route_cells
+from planner.search.rows import RowBound
 from planner.search.solver import _Search, _sum_aoi_from
 from twin.model import IDLE, MOVE_DELTAS, Model, State
 
 PULLS = (0, 1, 2, 3)
 # Cyclic orders tried: all of them up to this many nodes, else nearest-neighbour tours.
 ALL_ORDERS_MAX_NODES = 5
-SCHEDULE_WIDTH = 150  # states per slot when scheduling a fixed route
+SCHEDULE_WIDTH = 60  # states per slot when scheduling a fixed route
 
 
 @dataclass
@@ -105,6 +106,10 @@ def _waypoints(model: Model, order: tuple[int, ...], pull: int) -> list[tuple[in
     return points
 
 
+def _cycle_length(points: tuple[tuple[int, int], ...]) -> int:
+    return sum(abs(a[0] - b[0]) + abs(a[1] - b[1]) for a, b in zip(points, points[1:] + points[:1]))
+
+
 def schedule_route(
     model: Model, state: State, moves: list[int], bound: LowerBound, width: int, deadline: float | None
 ) -> list[int] | None:
@@ -128,24 +133,23 @@ def tour_seeds(
 ) -> list[Seed]:
     """Every tour's plan with its G, best first (as many as the deadline allows)."""
     weights, _, _ = cost_units(model)
-    bound = bound or LowerBound(model, weights)
-    seeds, seen = [], set()
+    bound = bound or RowBound(model, weights)
+    tours = {}
     for pull in PULLS:
         for order in _orders(model):
-            if deadline is not None and time.perf_counter() > deadline:
-                break
             points = _waypoints(model, order, pull)
-            if tuple(points) in seen:
-                continue
-            seen.add(tuple(points))
-            moves = tour_moves(model, state, points)
-            try:
-                actions = schedule_route(model, state, moves, bound, width, deadline)
-            except _Expired:
-                break
-            if actions is None:
-                continue
-            label = f"tour {'-'.join(str(j + 1) for j in order)} pull {pull}"
-            seeds.append(Seed(actions, _sum_aoi_from(model, state, actions), label))
+            tours.setdefault(tuple(points), f"tour {'-'.join(str(j + 1) for j in order)} pull {pull}")
+    seeds = []
+    # shortest cycles first: a short cycle revisits every node sooner, the best proxy for G
+    for points in sorted(tours, key=_cycle_length):
+        if deadline is not None and time.perf_counter() > deadline:
+            break
+        moves = tour_moves(model, state, list(points))
+        try:
+            actions = schedule_route(model, state, moves, bound, width, deadline)
+        except _Expired:
+            break
+        if actions is not None:
+            seeds.append(Seed(actions, _sum_aoi_from(model, state, actions), tours[points]))
     seeds.sort(key=lambda s: s.sum_aoi)
     return seeds

@@ -9,7 +9,7 @@ scenarios: [paper-4-*]      # preset names, fnmatch globs over preset names (in 
 seeds: [0, 1, 2]            # a list of distinct ints >= 0, or an int N meaning 0..N-1
 policies: [dqn, distance, random]   # any of dqn, distance, random, exact, beam; dqn needs `train`
 episodes: {random: 200}     # optional: episodes of each stochastic policy (default 1000 for random)
-bound: auto                 # auto (exact within 5 s, else beam; the default) | exact | beam | none
+bound: auto                 # auto (the auto search on a state budget; the default) | exact | beam | none
 train:                      # required with policy dqn, refused without it
   preset: default           # a training preset or a list of them (each one a trial axis)
   steps: 20000              # env steps per run; OR steps_per_slot: 3000 (times the scenario's tau);

@@ -63,17 +63,18 @@ def _warm_up() -> None:
 
 
 def _run_bound(job: _BoundJob) -> dict:
-    from planner.learning.train import EXACT_BOUND_TIME_LIMIT_S
     from planner.policies.baselines import DEFAULT_EXACT_TIME_LIMIT_S
-    from planner.search.solver import solve_beam, solve_best_known, solve_exact
+    from planner.search.auto import solve_auto
+    from planner.search.solver import solve_beam, solve_exact
     from twin.model import Model
 
     started = time.perf_counter()
     model = Model(_scenario_of(job))
     solved = {}
-    if job.mode == "auto":
-        solution = solve_best_known(model, EXACT_BOUND_TIME_LIMIT_S)
-        solved[solution.method] = solution
+    if job.mode == "auto":  # a fixed state budget, not wall time: the same bound on every machine
+        solution = solve_auto(model, seconds=None).solution
+        method = "exact" if solution.optimal else "auto"
+        solved[method] = dataclasses.replace(solution, method=method)
     elif job.mode in SOLVER_POLICIES:
         solved[job.mode] = (solve_exact if job.mode == "exact" else solve_beam)(model)
     bound = next(iter(solved.values()), None)

@@ -1,0 +1,69 @@
+"""`auto` (planner solve --method auto) on scenarios 3-5 and the issue's two fields, against today's
+beam search and the DQN of docs/figures.
+
+Run: .venv/bin/python benchmarks/bench_auto.py [--plan-seconds S] [--only NAME ...]
+Prints, one line per instance: auto's G, which candidate won, its seconds; the figures' DQN and
+bound (the beam search's G, or the exact optimum where the bound method is exact) beside it, the
+better of the two, and whether auto is at least as good (>=) or strictly better (>). Times are
+wall clock on whatever else the machine is running: `uptime` is printed first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from planner.cli.commands import auto_policy  # noqa: E402
+from twin.model import Model  # noqa: E402
+from twin.scenario import load_scenario  # noqa: E402
+
+FIELDS = {"examples/field-15x15.yaml": None, "examples/field-30x30.yaml": None}
+
+
+def figures() -> dict[str, dict]:
+    """Per preset: the DQN's G, the bound's G and method in docs/figures/fig5*.csv."""
+    rows = {}
+    for name in ("fig5a", "fig5b", "fig5c"):
+        with open(ROOT / "docs" / "figures" / f"{name}.csv") as f:
+            for row in csv.DictReader(f):
+                rows[row["scenario"]] = {
+                    "dqn": float(row["DQN"]),
+                    "bound": float(row["bound"]),
+                    "method": row["bound method"],
+                }
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--plan-seconds", type=float, default=10.0)
+    parser.add_argument("--only", nargs="*", default=None)
+    args = parser.parse_args()
+    print("load:", os.getloadavg())
+    known = figures()
+    names = args.only or [*known, *FIELDS]
+    for name in names:
+        model = Model(load_scenario(str(ROOT / name) if name in FIELDS else name))
+        started = time.perf_counter()
+        policy = auto_policy(model, args.plan_seconds)
+        policy.reset(model)
+        auto = policy.last
+        seconds = time.perf_counter() - started
+        line = f"{name:<28} auto G = {auto.sum_aoi:8.2f} in {seconds:5.1f} s by {auto.solution.method:<26}"
+        if name in known:
+            k = known[name]
+            best = min(k["dqn"], k["bound"])
+            mark = ">" if auto.sum_aoi < best - 0.005 else (">=" if auto.sum_aoi <= best + 0.005 else "WORSE")
+            line += f" DQN {k['dqn']:8.2f}  {k['method']} {k['bound']:8.2f}  better {best:8.2f}  {mark}"
+        print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()

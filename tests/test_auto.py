@@ -1,0 +1,209 @@
+"""`auto`: never fails, never worse than its candidates, never below the optimum; the local search,
+the tours, replanning off the plan, the deterministic budget, and the size and input guards."""
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+
+from planner.policies.auto import AutoPolicy
+from planner.search.auto import fallback_plan, solve_auto
+from planner.search.local import corridor_model, improve, route_cells
+from planner.search.solver import solve_exact
+from planner.search.tours import tour_seeds
+from tests.test_baselines import small_scenarios
+from twin.model import Model, table_bytes
+from twin.scenario import ScenarioError, load_scenario, scenario_from_dict
+
+PLANNER = [sys.executable, "-m", "planner.cli"]
+
+
+def g_of(model: Model, actions: list[int]) -> float:
+    return model.sum_aoi(actions)  # checked replay: raises on any infeasible action
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios())
+def test_auto_is_feasible_never_below_the_optimum_and_never_above_its_fallback(scenario):
+    model = Model(scenario)
+    auto = solve_auto(model, seconds=0.5)
+    optimum = solve_exact(model).sum_aoi
+    assert g_of(model, auto.actions) == pytest.approx(auto.sum_aoi)
+    assert auto.sum_aoi >= optimum - 1e-9
+    assert auto.sum_aoi <= g_of(model, fallback_plan(model, model.initial_state())) + 1e-9
+    if auto.solution.optimal:
+        assert auto.sum_aoi == pytest.approx(optimum)
+
+
+def test_auto_proves_the_paper_2_optimum_and_says_why():
+    auto = solve_auto(Model(load_scenario("paper-2")), seconds=5)
+    assert auto.sum_aoi == 82 and auto.solution.optimal
+    assert "exact" in auto.reason
+    assert auto.candidates["fallback"] > 82
+
+
+def test_a_seed_better_than_every_search_wins_and_is_named():
+    model = Model(load_scenario("paper-4-tau20"))
+    optimum = solve_exact(model)
+    auto = solve_auto(model, seconds=0.2, seeds={"given": optimum.actions})
+    assert auto.sum_aoi == pytest.approx(optimum.sum_aoi)
+    assert auto.candidates["given"] == pytest.approx(optimum.sum_aoi)
+
+
+def test_the_deterministic_budget_gives_the_same_plan_twice():
+    model = Model(load_scenario("paper-4-tau20"))
+    first, second = solve_auto(model, seconds=None), solve_auto(model, seconds=None)
+    assert first.actions == second.actions and first.sum_aoi == second.sum_aoi
+
+
+def test_local_search_strictly_improves_a_poor_plan_and_keeps_it_feasible():
+    model = Model(load_scenario("paper-4-tau20"))
+    start = model.initial_state()
+    seed = fallback_plan(model, start)
+    result = improve(model, start, seed, deadline=time.perf_counter() + 20)
+    assert result.improvements > 0
+    assert g_of(model, result.actions) == pytest.approx(result.sum_aoi)
+    assert result.sum_aoi < g_of(model, seed)
+
+
+def test_a_plan_lies_in_its_own_corridor():
+    model = Model(load_scenario("paper-4-tau20"))
+    start = model.initial_state()
+    plan = fallback_plan(model, start)
+    route = route_cells(model, start, plan)
+    for radius in (0, 2):
+        restricted = corridor_model(model, 1, route, 5, 12, radius)
+        state = start
+        for action in plan:
+            if model.arrived(state) or model.done(state):
+                break
+            move, _ = model.decode_action(action)
+            assert restricted.move_feasible[state.slot, model.cell_index(state.cell), move]
+            state, _ = model.step(state, action)
+    # radius 0 outside the window: only the plan's own cell is allowed there
+    restricted = corridor_model(model, 1, route, 5, 12, 2)
+    assert restricted.move_feasible[1, route[0]].sum() == 1
+
+
+def test_tour_plans_are_feasible_and_end_at_the_final_cell():
+    model = Model(load_scenario("paper-4-tau60"))
+    seeds = tour_seeds(model, model.initial_state())
+    assert seeds and [s.sum_aoi for s in seeds] == sorted(s.sum_aoi for s in seeds)
+    for seed in seeds:
+        states, _ = model.rollout(seed.actions)
+        assert states[-1].cell == model.scenario.final
+        assert g_of(model, seed.actions) == pytest.approx(seed.sum_aoi)
+
+
+def test_the_auto_policy_replans_from_a_state_off_its_plan():
+    model = Model(load_scenario("paper-4-tau20"))
+    policy = AutoPolicy(0.5, replan_seconds=0.2)
+    policy.reset(model)
+    assert policy.plans == 1
+    first = policy.solution.actions[0]
+    state, _ = model.step(model.initial_state(), first)
+    # a state the plan did not predict: the vehicle flew another way
+    other = next(
+        a
+        for a in model.feasible_actions(model.initial_state())
+        if model.decode_action(a)[0] != model.decode_action(first)[0]
+    )
+    off, _ = model.step(model.initial_state(), other)
+    action = policy.act(off)
+    assert policy.plans == 2
+    assert model.why_infeasible(off, action) is None
+
+
+# --- size and input guards -------------------------------------------------------------------------
+
+
+def field(grid_size: int, tau: int, nodes: int, **node) -> dict:
+    return {
+        "name": "big",
+        "grid_size": grid_size,
+        "cell_size_m": 50,
+        "height_m": 100,
+        "start": [0, 0],
+        "final": [grid_size - 1, 0],
+        "tau": tau,
+        "nodes": [
+            {"cell": [k % grid_size, (3 * k) % grid_size], "battery_quanta": 100, **node}
+            for k in range(nodes)
+        ],
+    }
+
+
+@pytest.mark.parametrize(
+    "data, named",
+    [
+        (field(100_000, 200_000, 3), "100000 x 100000 grid"),
+        (field(3000, 3000, 4), "3000 x 3000 grid"),
+        (field(15, 60, 2, aoi_max=10**9), "A_max up to 1,000,000,000"),
+        (field(15, 60, 2, battery_quanta=10**12), "e_max up to 1,000,000,000,000"),
+    ],
+)
+def test_a_scenario_too_large_is_refused_before_any_table_naming_size_and_memory(data, named):
+    scenario = scenario_from_dict(data)
+    started = time.perf_counter()
+    with pytest.raises(ScenarioError, match="too large to plan here") as info:
+        Model(scenario)
+    assert time.perf_counter() - started < 1.0
+    assert named in str(info.value) and "iB of tables" in str(info.value)
+
+
+def test_realistic_sizes_work_50_by_50_with_20_nodes_and_tau_300():
+    scenario = scenario_from_dict(field(50, 300, 20))
+    assert table_bytes(scenario) < 1 << 30
+    model = Model(scenario)
+    auto = solve_auto(model, seconds=2)
+    assert g_of(model, auto.actions) == pytest.approx(auto.sum_aoi)
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (bytes(range(256)) * 4, "not a text file (it holds NUL bytes)"),
+        ("name: caf\u00e9\n".encode("latin-1"), "not a text file: byte 0xe9 at offset 9 is not UTF-8"),
+    ],
+)
+def test_a_file_that_is_not_text_is_one_line_and_exit_2(tmp_path, content, message):
+    path = tmp_path / "scenario.yaml"
+    path.write_bytes(content)
+    with pytest.raises(ScenarioError, match="not a text file"):
+        load_scenario(str(path))
+    started = time.perf_counter()
+    result = subprocess.run(PLANNER + ["solve", str(path)], capture_output=True, text=True, timeout=60)
+    assert time.perf_counter() - started < 5.0
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and message in result.stderr
+
+
+def test_a_huge_scenario_file_is_not_read(tmp_path):
+    path = tmp_path / "big.yaml"
+    with open(path, "wb") as f:
+        f.truncate(2 << 20)
+    with pytest.raises(ScenarioError, match="at most 1,048,576 bytes"):
+        load_scenario(str(path))
+
+
+def test_the_cli_refuses_a_too_large_grid_in_one_line_within_5_s(tmp_path):
+    path = tmp_path / "huge.yaml"
+    path.write_text(yaml.safe_dump(field(100_000, 200_000, 3)))
+    started = time.perf_counter()
+    result = subprocess.run(
+        PLANNER + ["fly", str(path), "--twin"], capture_output=True, text=True, timeout=60
+    )
+    assert time.perf_counter() - started < 5.0
+    assert result.returncode == 2 and result.stderr.count("\n") == 1
+    assert "too large to plan here" in result.stderr
+
+
+def test_the_issue_fields_load_and_fit():
+    for name in ("examples/field-15x15.yaml", "examples/field-30x30.yaml"):
+        scenario = load_scenario(name)
+        assert table_bytes(scenario) < 1 << 30
+        np.testing.assert_equal(Model(scenario).num_nodes, len(scenario.nodes))
