@@ -141,7 +141,7 @@ def test_the_train_command_offers_exactly_the_training_presets():
 
 
 def test_solve_paper_2_proves_82_and_its_actions_simulate_to_82(capsys, tmp_path):
-    code, out, _ = run(capsys, "solve", "paper-2", "--json")
+    code, out, _ = run(capsys, "solve", "paper-2", "--method", "exact", "--json")
     assert code == 0
     result = json.loads(out)
     assert (result["sum_aoi"], result["method"], result["optimal"]) == (82, "exact", True)
@@ -150,6 +150,25 @@ def test_solve_paper_2_proves_82_and_its_actions_simulate_to_82(capsys, tmp_path
         capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, result["actions"]), "--json"
     )
     assert json.loads(out)["sum_aoi"] == 82
+
+
+def test_solve_defaults_to_auto_which_proves_82_and_says_why(capsys, tmp_path):
+    code, out, err = run(capsys, "solve", "paper-2", "--plan-seconds", "3", "--json")
+    assert code == 0
+    result = json.loads(out)
+    assert result["sum_aoi"] == 82 and result["optimal"] is True
+    assert "optimal" in result["reason"] and result["candidates"]["fallback"] > 82
+    assert "-- Planning paper-2 (auto, budget 3 s)" in err
+    code, out, _ = run(
+        capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, result["actions"]), "--json"
+    )
+    assert json.loads(out)["sum_aoi"] == 82
+
+
+@pytest.mark.parametrize("seconds", ["0", "-1", "nan"])
+def test_a_plan_budget_that_is_not_positive_is_one_line_and_exit_2(capsys, seconds):
+    code, _, err = run(capsys, "solve", "paper-2", "--plan-seconds", seconds)
+    assert code == 2 and "--plan-seconds" in err and err.count("\n") == 1
 
 
 @pytest.mark.parametrize("scenario, optimum", [("paper-1-y5", 14), ("paper-1-y10", 31)])
@@ -201,7 +220,7 @@ def test_eval_unknown_policy_is_one_line_and_exit_2(capsys):
 
 
 def test_an_exact_solve_past_its_time_limit_is_one_line_pointing_to_beam(capsys):
-    code, out, err = run(capsys, "solve", "paper-4-tau100", "--time-limit", "0.5")
+    code, out, err = run(capsys, "solve", "paper-4-tau100", "--method", "exact", "--time-limit", "0.5")
     assert code == 2 and out == ""
     assert err.startswith("planner: error: the exact search ") and "--method beam" in err
     assert err.count("\n") == 1

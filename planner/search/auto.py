@@ -141,7 +141,7 @@ def solve_auto(
         offer("beam", found)
         widest = width
         if complete:  # the width never bound: that beam was the exact search
-            reason = "the beam never dropped a state: it was the exact search"
+            reason = "proven optimal: the beam never dropped a state, so it was the exact search"
             return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
         width *= 2
     say(f"   beam: widest whole pass {widest} states per slot")
@@ -157,7 +157,7 @@ def solve_auto(
             )
             if exact.sum_aoi < best_g - 1e-9 * max(1.0, abs(best_g)):
                 offer("exact", exact.actions)
-            reason = f"the exact search proved it optimal in {exact.seconds:.1f} s"
+            reason = f"proven optimal by the exact search in {exact.seconds:.1f} s"
             return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
         except SolverTimeout as exc:
             say(f"   exact: not proven in budget ({exc})")
