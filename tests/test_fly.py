@@ -276,7 +276,7 @@ def test_a_recorded_flight_holds_the_twins_aoi_and_battery_every_schedule_and_en
 
 
 @settings(
-    max_examples=4,
+    max_examples=8,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
