@@ -130,8 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "solve",
-        help="the exact optimum (or a beam search bound) of a scenario",
-        description="Exact: dynamic programming over reachable states with "
+        help="the best plan of a scenario: auto (default), the exact optimum or the beam search",
+        description="Auto: the best plan found within --plan-seconds (the exact optimum where it is "
+        "proven in time, else the best of the shipped DQN, node tours, the beam search and local "
+        "search), saying which won and why. Exact: dynamic programming over reachable states with "
         "dominance and bound pruning, proving optimality. Beam: the "
         "same expansion keeping the best states per slot (a G, not a "
         "proof), for instances too large for the exact solver.",

@@ -31,7 +31,7 @@ from twin.model import Model, State
 
 DEFAULT_PLAN_SECONDS = 10.0
 # Shares of a wall-time budget: beam passes, dual tables, tours, exact; local search has what is left.
-BEAM_SHARE, DUAL_SHARE, TOURS_SHARE, EXACT_SHARE = 0.3, 0.3, 0.15, 0.15
+BEAM_SHARE, DUAL_SHARE, TOURS_SHARE, EXACT_SHARE = 0.25, 0.4, 0.2, 0.15
 # Beam widths: doubling from the first while the share lasts, up to the solver's default.
 BEAM_WIDTH_START, BEAM_WIDTH_MAX = 50, 3200
 # The exact search is tried only where its slot arrays stay small (states x children x 2M ints)
@@ -116,17 +116,18 @@ def solve_auto(
 
     weights, unit, integral = cost_units(model)
     bound = RowBound(model, weights)
-    # the dual bound first: it ranks the tours' schedules, the beam and the local search far better
-    try:
-        bound.add_dual(state, until(DUAL_SHARE))
-    except _Expired:
-        say("   dual bound: out of its share of the budget (the searches rank by the rank bound)")
     # 3. tours (first: on large fields they are the best seed, and cheap)
     try:
         for seed in tour_seeds(model, state, deadline=until(TOURS_SHARE), bound=bound)[:1]:
             offer("tours", seed.actions)
     except _Expired:
         pass
+    # the dual bound: the beam ranked by the rank bound alone is poor on long horizons (paper-5-k1:
+    # nothing below the tours' 636 at width 1600; with the dual, 273); it helps the local search too
+    try:
+        bound.add_dual(state, until(DUAL_SHARE))
+    except _Expired:
+        say("   dual bound: out of its share of the budget (the searches rank by the rank bound)")
     # 4. the beam search: widths doubling from BEAM_WIDTH_START while its share lasts (a pass cut
     # by the deadline is dropped, the last whole one kept), each pruned by the best G so far
     beam_deadline = until(BEAM_SHARE)
