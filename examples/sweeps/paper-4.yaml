@@ -6,7 +6,7 @@ scenarios: [paper-4-*]
 seeds: 3
 policies: [dqn, distance, random]
 episodes: {random: 1000}   # the paper's average over 1000 random walks
-bound: auto                # exact within 5 s (tau <= 30 here), else the beam search
+bound: auto                # the auto search on a fixed state budget (exact where it proves the optimum)
 train:
   preset: default
   steps_per_slot: 3000     # 30k steps at tau = 10 .. 300k at tau = 100; the preset's own is 10000

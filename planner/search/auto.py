@@ -31,7 +31,7 @@ from twin.model import Model, State
 
 DEFAULT_PLAN_SECONDS = 10.0
 # Shares of a wall-time budget: beam passes, dual tables, tours, exact; local search has what is left.
-BEAM_SHARE, DUAL_SHARE, TOURS_SHARE, EXACT_SHARE = 0.25, 0.4, 0.2, 0.15
+BEAM_SHARE, DUAL_SHARE, TOURS_SHARE, EXACT_SHARE = 0.25, 0.55, 0.2, 0.15
 # Beam widths: doubling from the first while the share lasts, up to the solver's default.
 BEAM_WIDTH_START, BEAM_WIDTH_MAX = 50, 3200
 # The exact search is tried only where its slot arrays stay small (states x children x 2M ints)
@@ -122,7 +122,8 @@ def solve_auto(
             offer("tours", seed.actions)
     except _Expired:
         pass
-    # the dual bound: the beam ranked by the rank bound alone is poor on long horizons (paper-5-k1:
+    # the dual bound (55% of the budget: 1-6 s at tau = 100 on a loaded 2-core machine): the beam
+    # ranked by the rank bound alone is poor on long horizons (paper-5-k1:
     # nothing below the tours' 636 at width 1600; with the dual, 273); it helps the local search too
     try:
         bound.add_dual(state, until(DUAL_SHARE))
