@@ -8,6 +8,7 @@ vehicle flew elsewhere), it plans again from that state with the smaller `replan
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 from planner.policies.base import Policy
@@ -18,6 +19,8 @@ from twin.model import Model, State
 
 # A replan in flight holds the vehicle for this long at most: a slot lasts seconds.
 DEFAULT_REPLAN_SECONDS = 1.0
+# The searches keep at least this share of the budget, however long the candidates took.
+MIN_SEARCH_SHARE = 0.5
 
 
 def play_from(model: Model, policy: Policy, state: State, seed: int | None = 0) -> list[int]:
@@ -53,6 +56,7 @@ class AutoPolicy(_PlanPolicy):
         self.plans = 0
 
     def _solve_auto(self, model: Model, state: State) -> Solution:
+        started = time.perf_counter()
         seeds = {}
         for label, policy in self.candidates.items():
             try:
@@ -61,6 +65,8 @@ class AutoPolicy(_PlanPolicy):
                 if self.progress is not None:
                     self.progress(f"   {label}: left out ({exc})")
         seconds = self.seconds if state == model.initial_state() else self.replan_seconds
+        if seconds is not None:  # the candidates' plans come out of the same budget
+            seconds = max(seconds * MIN_SEARCH_SHARE, seconds - (time.perf_counter() - started))
         self.plans += 1
         self.last = solve_auto(model, state, seconds=seconds, seeds=seeds, progress=self.progress)
         return self.last.solution
