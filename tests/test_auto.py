@@ -207,3 +207,11 @@ def test_the_issue_fields_load_and_fit():
         scenario = load_scenario(name)
         assert table_bytes(scenario) < 1 << 30
         np.testing.assert_equal(Model(scenario).num_nodes, len(scenario.nodes))
+
+
+def test_the_exact_search_gives_up_past_its_state_budget():
+    from planner.search.solver import SolverTimeout
+
+    model = Model(load_scenario("paper-4-tau30"))
+    with pytest.raises(SolverTimeout, match="more than 1,000 states"):
+        solve_exact(model, upper_bound=200.0, state_budget=1_000)
