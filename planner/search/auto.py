@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.search.bounds import _Expired, cost_units
+from planner.search.bounds import LowerBound, _Expired, cost_units
 from planner.search.local import improve
 from planner.search.rows import RowBound
 from planner.search.solver import Solution, SolverTimeout, _Search, _sum_aoi_from, _trivial, solve_exact
@@ -60,6 +60,16 @@ class AutoSolution:
     @property
     def actions(self) -> list[int]:
         return self.solution.actions
+
+
+class _RankOnly:
+    """A bound's rank relaxation alone, for the beam passes ranked by it."""
+
+    def __init__(self, bound: LowerBound):
+        self.weights, self.integral, self._bound = bound.weights, bound.integral, bound
+
+    def __call__(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
+        return self._bound.rank(slot, cell, aoi, battery)
 
 
 def fallback_plan(model: Model, state: State) -> list[int]:
@@ -130,21 +140,25 @@ def solve_auto(
     except _Expired:
         say("   dual bound: out of its share of the budget (the searches rank by the rank bound)")
     # 4. the beam search: widths doubling from BEAM_WIDTH_START while its share lasts (a pass cut
-    # by the deadline is dropped, the last whole one kept), each pruned by the best G so far
+    # by the deadline is dropped, the last whole one kept), each pruned by the best G so far; at
+    # each width ranked by the rank bound alone, then with the dual bound too, as `solve_beam` does:
+    # neither ranking wins everywhere (field-15x15: rank 632, dual nothing below the tours' 690)
     beam_deadline = until(BEAM_SHARE)
+    rankings = [_RankOnly(bound), bound] if bound.duals else [bound]
     width, widest = BEAM_WIDTH_START, None
     while width <= (FIXED_BEAM_WIDTH if seconds is None else BEAM_WIDTH_MAX):
-        # pruned by the best G: an exhaustive pass that finds nothing better proves it optimal
-        target = round(best_g / unit) if integral else best_g / unit
         try:
-            found, _, complete, _ = _Search(model, state, bound, width, target, beam_deadline).run()
+            for ranking in rankings:
+                # pruned by the best G: an exhaustive pass that finds nothing better proves it optimal
+                target = round(best_g / unit) if integral else best_g / unit
+                found, _, complete, _ = _Search(model, state, ranking, width, target, beam_deadline).run()
+                offer("beam", found)
+                if complete:  # the width never bound: that beam was the exact search
+                    reason = "proven optimal: the beam never dropped a state, so it was the exact search"
+                    return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
         except _Expired:
             break
-        offer("beam", found)
         widest = width
-        if complete:  # the width never bound: that beam was the exact search
-            reason = "proven optimal: the beam never dropped a state, so it was the exact search"
-            return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
         width *= 2
     say(f"   beam: widest whole pass {widest} states per slot")
     # 5. the exact search, pruned by the best G so far
