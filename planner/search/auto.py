@@ -7,7 +7,8 @@ Candidates, in this order, each only improving the best so far:
 3. cyclic tours of the nodes, scheduled by the DP (`planner.search.tours`), shortest first;
 4. the beam search, widths doubling while its share of the budget lasts;
 5. the exact search, pruned by the best G so far: where it ends in budget, the plan is optimal;
-6. local search around the best plan (`planner.search.local`) for the rest of the budget.
+6. local search around the best plan (`planner.search.local`) for the rest of the budget, and the
+   exact search again (pruned by the better G) if the local search ends with a second or more left.
 
 The budget is wall time (`seconds`: flights, `planner solve`) or, for results that must not depend
 on the machine (`seconds=None`: the sweep's `bound: auto`), fixed state counts and widths.
@@ -39,6 +40,7 @@ BEAM_WIDTH_START, BEAM_WIDTH_MAX = 50, 3200
 # passes 3M states in one slot after a minute).
 EXACT_MAX_NODES = 4
 EXACT_MAX_SLOTS = 40
+EXACT_RETRY_MIN_S = 1.0  # budget left after the local search worth a second exact search
 # The deterministic budget (seconds=None): the widest beam, exact and local-search states.
 FIXED_BEAM_WIDTH = 800
 FIXED_EXACT_STATES = 1_000_000
@@ -162,21 +164,13 @@ def solve_auto(
         width *= 2
     say(f"   beam: widest whole pass {widest} states per slot")
     # 5. the exact search, pruned by the best G so far
-    if model.num_nodes <= EXACT_MAX_NODES and model.tau - state.slot < EXACT_MAX_SLOTS:
-        try:
-            exact = solve_exact(
-                model,
-                state,
-                upper_bound=best_g,
-                time_limit_s=None if seconds is None else EXACT_SHARE * seconds,
-                state_budget=FIXED_EXACT_STATES if seconds is None else None,
-            )
-            if exact.sum_aoi < best_g - 1e-9 * max(1.0, abs(best_g)):
-                offer("exact", exact.actions)
-            reason = f"proven optimal by the exact search in {exact.seconds:.1f} s"
+    exact_ok = model.num_nodes <= EXACT_MAX_NODES and model.tau - state.slot < EXACT_MAX_SLOTS
+    if exact_ok:
+        proven = _try_exact(model, state, best_g, None if seconds is None else EXACT_SHARE * seconds, say)
+        if proven is not None:
+            offer("exact", proven.actions)
+            reason = f"proven optimal by the exact search in {proven.seconds:.1f} s"
             return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
-        except SolverTimeout as exc:
-            say(f"   exact: not proven in budget ({exc})")
     # 6. local search around the best plan
     local = improve(
         model,
@@ -191,7 +185,30 @@ def solve_auto(
         candidates["local search"] = local.sum_aoi
         best_actions, best_g = local.actions, local.sum_aoi
         best_name = f"local search from {best_name}"
+    # the local search ended before the budget: the exact search again, pruned by its better G
+    left = None if deadline is None else deadline - time.perf_counter()
+    if exact_ok and seconds is not None and left is not None and left > EXACT_RETRY_MIN_S:
+        proven = _try_exact(model, state, best_g, left, say)
+        if proven is not None:
+            offer("exact", proven.actions)
+            reason = f"proven optimal by the exact search after the local search, in {proven.seconds:.1f} s"
+            return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
     return _finish(model, state, best_actions, best_name, candidates, started, False, "")
+
+
+def _try_exact(model, state, best_g, time_limit_s, say) -> Solution | None:
+    """The optimum if the exact search, pruned by `best_g`, proves it within the limit, else None."""
+    try:
+        return solve_exact(
+            model,
+            state,
+            upper_bound=best_g,
+            time_limit_s=time_limit_s,
+            state_budget=FIXED_EXACT_STATES if time_limit_s is None else None,
+        )
+    except SolverTimeout as exc:
+        say(f"   exact: not proven in budget ({exc})")
+        return None
 
 
 def _finish(model, state, actions, name, candidates, started, optimal, reason) -> AutoSolution:
