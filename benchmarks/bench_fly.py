@@ -73,7 +73,7 @@ def flight_wall_s(model: Model, policy, speedup: float, rrd: Path | None) -> tup
         EmbeddedVehicle("udp:127.0.0.1:0", speedup=speedup) as vehicle,
         GroundLink.connect(f"udpout:127.0.0.1:{vehicle.port}", timeout_s=10) as link,
     ):
-        recorder = Recorder(model, path=rrd, policy=policy.name) if rrd else None
+        recorder = Recorder(model, path=rrd, kind="flight", policy=policy.name) if rrd else None
         summary = fly(
             model, policy, link, FlightOptions(speedup_hint=speedup), recorder=recorder, log=lambda line: None
         )

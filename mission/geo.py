@@ -44,15 +44,19 @@ def cell_to_enu(cell: tuple[int, int], cell_size_m: float) -> tuple[float, float
     return cell_size_m * i, cell_size_m * j
 
 
-def cell_to_geodetic(
-    cell: tuple[int, int], cell_size_m: float, origin: GeoOrigin = CMAC
-) -> tuple[float, float]:
-    """(lat_deg, lon_deg) of the centre of `cell`."""
-    east_m, north_m = cell_to_enu(cell, cell_size_m)
+def enu_to_geodetic(east_m: float, north_m: float, origin: GeoOrigin = CMAC) -> tuple[float, float]:
+    """(lat_deg, lon_deg) of the point `east_m` east and `north_m` north of the origin."""
     lat_deg, lon_deg, _ = pymap3d.enu2geodetic(
         east_m, north_m, 0.0, origin.lat_deg, origin.lon_deg, origin.alt_amsl_m
     )
     return float(lat_deg), float(lon_deg)
+
+
+def cell_to_geodetic(
+    cell: tuple[int, int], cell_size_m: float, origin: GeoOrigin = CMAC
+) -> tuple[float, float]:
+    """(lat_deg, lon_deg) of the centre of `cell`."""
+    return enu_to_geodetic(*cell_to_enu(cell, cell_size_m), origin)
 
 
 def geodetic_to_enu(lat_deg: float, lon_deg: float, origin: GeoOrigin = CMAC) -> tuple[float, float]:

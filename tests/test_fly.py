@@ -270,3 +270,14 @@ def test_a_recorded_flight_holds_the_twins_aoi_and_battery_every_schedule_and_en
     trajectory = rows(rrd, "world/trajectory", "LineStrips3D:strips")[-1][1][0]
     assert trajectory[-1][:2] == [1000.0, 500.0]  # L_f = (10, 5) with 100 m cells
     assert len(rows(rrd, "world/vehicle", "Points3D:positions")) == model.tau + 1
+    # the map view: the reported track, as lat/lon, ends where the planned route does (L_f)
+    from test_recorder import static_value
+
+    from mission.geo import GeoOrigin, geodetic_to_enu
+
+    track = rows(rrd, "geo/track", "GeoLineStrings:line_strings")[-1][1][0]
+    assert len(track) == model.tau + 1
+    planned = static_value(rrd, "geo/route", "GeoLineStrings:line_strings")[0]
+    assert len(planned) == model.tau + 1  # paper-2 arrives at L_f in the last slot
+    east_m, north_m = geodetic_to_enu(*track[-1], GeoOrigin(*planned[-1], 584.0))
+    assert (east_m**2 + north_m**2) ** 0.5 <= 2.5  # within the arrival radius (2 m) and a step

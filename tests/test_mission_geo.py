@@ -12,6 +12,7 @@ from mission.geo import (
     GeoOrigin,
     cell_to_enu,
     cell_to_geodetic,
+    enu_to_geodetic,
     from_e7,
     geodetic_to_cell,
     geodetic_to_enu,
@@ -105,3 +106,13 @@ def test_other_origins_work():
     origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0)
     lat_deg, lon_deg = cell_to_geodetic((2, 9), 50.0, origin)
     assert geodetic_to_cell(lat_deg, lon_deg, 50.0, origin, 10) == (2, 9)
+
+
+def test_enu_to_geodetic_inverts_geodetic_to_enu():
+    origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0)
+    for east_m, north_m in ((0.0, 0.0), (1234.5, -67.25), (-300.0, 999.0)):
+        lat_deg, lon_deg = enu_to_geodetic(east_m, north_m, origin)
+        back = geodetic_to_enu(lat_deg, lon_deg, origin)
+        # within a millimetre: geodetic_to_enu takes the point at the origin's altitude, not the plane's
+        assert back == pytest.approx((east_m, north_m), abs=1e-3)
+    assert enu_to_geodetic(300.0, 200.0, origin) == cell_to_geodetic((3, 2), 100.0, origin)

@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import rerun.blueprint as rrb
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
-from planner.recording.recorder import Recorder, RecorderError, record_trace
+from mission.geo import GeoOrigin, cell_to_geodetic, enu_to_geodetic
+from planner.recording.recorder import (
+    TRAJECTORY_RADIUS_CELLS,
+    Recorder,
+    RecorderError,
+    blueprint,
+    record_trace,
+)
 from twin.model import Model
 from twin.scenario import load_scenario
 
@@ -292,15 +301,29 @@ def test_arrival_before_tau_is_an_event_once(tmp_path):
 def test_training_recording_has_the_train_series_on_the_step_timeline(tmp_path):
     model = Model(load_scenario("paper-1-y5"))
     path = tmp_path / "train.rrd"
-    with Recorder(model, path=path, policy="dqn", checkpoint="runs/a.pt") as recorder:
+    with Recorder(model, path=path, kind="training", policy="dqn", checkpoint="runs/a.pt") as recorder:
         for step in (100, 200, 300):
             recorder.log_train(step, loss=1.0 / step, epsilon=0.1)
-        recorder.log_train(300, greedy_sum_aoi=14.0)
+        recorder.log_train(300, greedy_sum_aoi=14.0, best_known_sum_aoi=12.5)
     verify(path)
     assert scalars(path, "train/loss", "step") == [(100, 0.01), (200, 0.005), (300, 1.0 / 300)]
     assert scalars(path, "train/epsilon", "step") == [(100, 0.1), (200, 0.1), (300, 0.1)]
     assert scalars(path, "train/greedy_sum_aoi", "step") == [(300, 14.0)]
+    assert scalars(path, "train/best_known_sum_aoi", "step") == [(300, 12.5)]
+    assert scalars(path, "train/lower_bound_sum_aoi", "step") == []  # none given: no line
     assert static_value(path, "policy", "TextDocument:text") == ["policy: dqn\ncheckpoint: runs/a.pt\n"]
+
+
+def test_a_given_lower_bound_is_its_own_series(tmp_path):
+    model = Model(load_scenario("paper-2"))
+    path = tmp_path / "bound.rrd"
+    with Recorder(model, path=path, kind="training") as recorder:
+        recorder.log_train(64, greedy_sum_aoi=90.0, best_known_sum_aoi=82.0, lower_bound_sum_aoi=80.5)
+        recorder.log_train(128, greedy_sum_aoi=82.0, best_known_sum_aoi=82.0, lower_bound_sum_aoi=80.5)
+    verify(path)
+    assert scalars(path, "train/lower_bound_sum_aoi", "step") == [(64, 80.5), (128, 80.5)]
+    assert scalars(path, "train/best_known_sum_aoi", "step") == [(64, 82.0), (128, 82.0)]
+    assert static_value(path, "train/lower_bound_sum_aoi", "SeriesLines:names") == ["lower bound on G"]
 
 
 def test_two_recordings_in_one_process_do_not_mix(tmp_path):
@@ -335,3 +358,110 @@ def test_spawn_without_a_display_is_a_one_line_error(monkeypatch):
 def test_unwritable_path_is_a_one_line_error(tmp_path):
     with pytest.raises(RecorderError, match=rf"^{tmp_path}: cannot write the recording: Is a directory$"):
         Recorder(Model(load_scenario("paper-2")), path=tmp_path)
+
+
+def views(part) -> list[tuple[str, str, str]]:
+    """(view class, origin, name) of every view in a blueprint part, depth first."""
+    if isinstance(part, rrb.Blueprint):
+        return views(part.root_container)
+    if isinstance(part, rrb.Container):
+        return [v for child in part.contents for v in views(child)]
+    return [(part.class_identifier, str(part.origin), part.name)]
+
+
+def test_each_kind_of_recording_opens_on_its_own_layout():
+    scenario = load_scenario("paper-2")
+    flight = views(blueprint("flight", scenario))
+    episode = views(blueprint("episode", scenario))
+    training = views(blueprint("training", scenario))
+    # flight: the 3D map, the events and the geographic map first, then the AoI
+    assert [v[:2] for v in flight[:4]] == [
+        ("3D", "world"),
+        ("TextLog", "events"),
+        ("Map", "geo"),
+        ("TimeSeries", "aoi"),
+    ]
+    # evaluation or simulation: the map and the AoI first, no geographic map (no origin)
+    assert [v[:2] for v in episode[:2]] == [("3D", "world"), ("TimeSeries", "aoi")]
+    assert "Map" not in {v[0] for v in episode}
+    # training: the G curves first, then loss and epsilon; no map at all
+    assert [v[:2] for v in training[:3]] == [
+        ("TimeSeries", "train"),
+        ("TimeSeries", "train/loss"),
+        ("TimeSeries", "train/epsilon"),
+    ]
+    assert {"3D", "Map"} & {v[0] for v in training} == set()
+
+
+def test_an_unknown_recording_kind_is_refused():
+    with pytest.raises(ValueError, match="recording kind 'replay' is not one of flight episode training"):
+        Recorder(Model(load_scenario("paper-2")), path="/nonexistent/never.rrd", kind="replay")
+
+
+def test_the_map_camera_looks_down_on_the_centre_of_the_grid():
+    scenario = load_scenario("paper-2")  # 11 x 11 cells of 100 m: centre (500, 500)
+    map_view = blueprint("flight", scenario).root_container.contents[0].contents[0]
+    eye = map_view.properties["EyeControls3D"]
+    assert eye.look_target.as_arrow_array().to_pylist() == [[500.0, 500.0, 0.0]]
+    x, y, z = eye.position.as_arrow_array().to_pylist()[0]
+    assert x == 500.0 and y < 500.0 and z > 1100.0  # above, a little south, far enough for the grid
+
+
+def test_sizes_scale_with_the_cell(tmp_path):
+    radii = {}
+    for cell_m in (100.0, 25.0):
+        model = Model(dataclasses.replace(load_scenario("paper-2"), cell_size_m=cell_m))
+        path = tmp_path / f"{cell_m}.rrd"
+        Recorder(model, path=path).close()
+        radii[cell_m] = static_value(path, "world/trajectory", "LineStrips3D:radii")[0]
+    assert radii[100.0] == pytest.approx(100.0 * TRAJECTORY_RADIUS_CELLS)
+    assert radii[25.0] == pytest.approx(25.0 * TRAJECTORY_RADIUS_CELLS)
+
+
+def test_every_scheduled_update_stays_on_the_map(paper2, paper2_rrd):
+    model, actions, states, _ = paper2
+    expected = []
+    for state, action in zip(states, actions):
+        _, node = model.decode_action(action)
+        if node:
+            nx, ny = model.scenario.nodes[node - 1].cell
+            expected.append(
+                [[100.0 * state.cell[0], 100.0 * state.cell[1], 100.0], [100.0 * nx, 100.0 * ny, 0.0]]
+            )
+    slot, strips = rows(paper2_rrd, "world/updates", "LineStrips3D:strips")[-1]
+    assert len(expected) >= 2 and strips == expected
+
+
+def degrees(points) -> list[float]:
+    """Latitudes and longitudes, flattened, to compare with pytest.approx."""
+    return [float(x) for point in points for x in point]
+
+
+def test_flight_map_holds_the_grid_nodes_route_and_reported_track(paper2, tmp_path):
+    model, actions, states, costs = paper2
+    origin = GeoOrigin(47.397742, 8.545594, 488.0)
+    path = tmp_path / "geo.rrd"
+    reported = [(100.0 * s.cell[0] + 1.5, 100.0 * s.cell[1] - 0.5, 99.0) for s in states[:3]]
+    with Recorder(model, path=path, kind="flight") as recorder:
+        recorder.log_map(origin, actions)
+        for state, action, cost, enu in zip(states, actions, costs, reported):
+            recorder.log_slot(state, action, cost, cost, vehicle_enu_m=enu)
+    verify(path)
+    arrival = next(k for k, s in enumerate(states) if model.arrived(s))
+    planned = [cell_to_geodetic(s.cell, 100.0, origin) for s in states[: arrival + 1]]
+    route = static_value(path, "geo/route", "GeoLineStrings:line_strings")[0]
+    assert degrees(route) == pytest.approx(degrees(planned), abs=1e-9)
+    nodes = static_value(path, "geo/nodes", "GeoPoints:positions")
+    expected_nodes = [cell_to_geodetic(n.cell, 100.0, origin) for n in model.scenario.nodes]
+    assert degrees(nodes) == pytest.approx(degrees(expected_nodes), abs=1e-9)
+    assert len(static_value(path, "geo/grid", "GeoLineStrings:line_strings")) == 24
+    slot, track = rows(path, "geo/track", "GeoLineStrings:line_strings")[-1]
+    assert slot == 3
+    flown = [enu_to_geodetic(e, n, origin) for e, n, _ in reported]
+    assert degrees(track[0]) == pytest.approx(degrees(flown), abs=1e-9)
+    first_slot, first = rows(path, "geo/vehicle", "GeoPoints:positions")[0]
+    assert first_slot == 1 and degrees(first) == pytest.approx(degrees(flown[:1]), abs=1e-9)
+
+
+def test_without_a_map_there_is_no_geo_entity(paper2_rrd):
+    assert {e for e in entities(paper2_rrd) if e.startswith("/geo")} == set()

@@ -215,3 +215,6 @@ def test_a_training_recording_holds_the_greedy_g_epsilon_and_loss_on_the_step_ti
     epsilon = preset_config("default", PRESETS["paper-1-y5"]).epsilon_end
     assert {value for _, value in scalars(rrd, "train/epsilon", timeline="step")} == {epsilon}
     assert len(scalars(rrd, "train/loss", timeline="step")) >= 1
+    best_known = scalars(rrd, "train/best_known_sum_aoi", timeline="step")
+    assert best_known == [(step, result.bound) for step, _ in greedy]  # the line G is measured against
+    assert scalars(rrd, "train/lower_bound_sum_aoi", timeline="step") == []  # none given

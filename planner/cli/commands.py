@@ -208,7 +208,7 @@ def cmd_fly(args) -> int:
             from planner.recording.recorder import Recorder
 
             recorder = stack.enter_context(
-                Recorder(model, path=args.rrd, spawn=args.spawn, policy=policy.name)
+                Recorder(model, path=args.rrd, spawn=args.spawn, kind="flight", policy=policy.name)
             )
         options = FlightOptions(mode=args.mode, speedup_hint=args.speedup)
         summary = fly(model, policy, link, options, seed=args.seed, recorder=recorder, log=log)

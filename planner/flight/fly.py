@@ -505,6 +505,8 @@ class Flight:
         airborne = False
         try:
             self._prepare()
+            if self.recorder is not None:
+                self.recorder.log_map(self.origin, plan)
             if self.options.mode == "mission":
                 airborne = True
                 summary = self._fly_mission(predicted, plan)

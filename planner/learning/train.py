@@ -280,7 +280,12 @@ def train(
         from planner.recording.recorder import Recorder
 
         recorder = Recorder(
-            model, path=rrd, spawn=spawn, policy=f"dqn ({preset})", checkpoint=str(out / "dqn.pt")
+            model,
+            path=rrd,
+            spawn=spawn,
+            kind="training",
+            policy=f"dqn ({preset})",
+            checkpoint=str(out / "dqn.pt"),
         )
     try:
         with _interrupt_flag() as interrupt:
@@ -401,6 +406,7 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
                         loss=None if math.isnan(loss) else loss,
                         greedy_sum_aoi=sum_aoi,
                         epsilon=epsilon,
+                        best_known_sum_aoi=run.bound,
                     )
                 bar.set_postfix_str(
                     f"G={sum_aoi:.6g} best={run.best_sum_aoi:.6g} bound={_bound_text(run)} eps={epsilon:.2f}",

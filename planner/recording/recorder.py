@@ -2,11 +2,13 @@
 
 A `Recorder` is a thin layer that the flight, evaluation and training loops call, never the other
 way round: one `log_*` method per kind of thing shown, styling logged once as static data, and the
-default blueprint built in one place (`blueprint`). Each recorder owns its own
-`rr.RecordingStream`, so several recordings can coexist in one process.
+default blueprint of each kind of recording (`KINDS`) built in one place (`blueprint`). Each
+recorder owns its own `rr.RecordingStream`, so several recordings can coexist in one process.
 
 Positions are metres in the local ENU frame: cell (i, j) has its centre at (c*i, c*j), the UAV
-flies at z = h and the nodes sit at z = 0 (docs/model.md, Geometry).
+flies at z = h and the nodes sit at z = 0 (docs/model.md, Geometry). Line and marker sizes are
+fractions of the cell size c, so a map reads the same at any grid scale. Once a flight knows where
+its grid lies (`log_map`), the `geo/` entities hold the same map as latitude and longitude.
 
 Entity paths (stable):
 
@@ -20,12 +22,17 @@ Entity paths (stable):
 | `world/vehicle` | the vehicle's reported ENU position, `Points3D` | per slot, flights |
 | `world/trajectory` | the UAV's cells so far, `LineStrips3D` | per slot |
 | `world/schedule` | link UAV to the node scheduled in the slot, `LineStrips3D` | per slot |
+| `world/updates` | every scheduled update so far, a link from where it was sent, `LineStrips3D` | per slot |
+| `geo/grid`, `geo/nodes`, `geo/route` | cells, nodes, planned route, lat/lon | static, flights |
+| `geo/vehicle`, `geo/track` | the vehicle's reported position, its track, lat/lon | per slot, flights |
 | `aoi/node_<m>`, `battery/node_<m>` | A_m(n) and e_m(n) in quanta, `Scalars` | per slot |
 | `uav/slack` | t_u(n), slots to spare, `Scalars` | per slot |
 | `vehicle/battery_pct` | the vehicle's reported battery, `Scalars` | per slot, flights |
 | `cost/slot`, `cost/sum_aoi` | c(n) and G up to slot n, `Scalars` | per slot |
 | `events` | schedules, refusals, late slots, MAVLink commands and acks, `TextLog` | any time |
 | `train/loss`, `train/greedy_sum_aoi`, `train/epsilon` | training curves, `Scalars` | per step |
+| `train/best_known_sum_aoi` | the best known G the run measures itself against, `Scalars` | per step |
+| `train/lower_bound_sum_aoi` | a lower bound on G, only when one is given, `Scalars` | per step |
 
 Timelines: `slot` (sequence, n), `mission_time` (duration, seconds since take-off, when known),
 `step` (sequence, training steps).
@@ -33,6 +40,7 @@ Timelines: `slot` (sequence, n), `mission_time` (duration, seconds since take-of
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
@@ -41,7 +49,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 import yaml
 
+from mission.geo import GeoOrigin, enu_to_geodetic
 from twin.model import Model, State
+from twin.scenario import Scenario
 
 SLOT = "slot"
 MISSION_TIME = "mission_time"
@@ -61,11 +71,26 @@ NODE_COLORS = (
     (23, 190, 207),
     (127, 127, 127),
 )
-UAV_COLOR = (20, 20, 20)
+# Bright on the viewer's dark background; the trajectory's gold is used by nothing else, so a
+# screenshot can find it (tests/test_render.py).
+UAV_COLOR = (250, 250, 250)
+TRAJECTORY_COLOR = (255, 200, 0)
 VEHICLE_COLOR = (255, 0, 255)
-GRID_COLOR = (160, 160, 160)
+ROUTE_COLOR = (90, 160, 255)
+GRID_COLOR = (150, 150, 150)
 START_COLOR = (44, 160, 44)
 FINAL_COLOR = (214, 39, 40)
+
+# Sizes as fractions of the cell size c: visible from a camera that frames the whole grid.
+GRID_RADIUS_CELLS = 1 / 120
+TRAJECTORY_RADIUS_CELLS = 1 / 25
+SCHEDULE_RADIUS_CELLS = 1 / 40
+UPDATES_RADIUS_CELLS = 1 / 50
+NODE_RADIUS_CELLS = 1 / 6
+UAV_RADIUS_CELLS = 1 / 7
+VEHICLE_RADIUS_CELLS = 1 / 12
+
+KINDS = ("flight", "episode", "training")  # a flight; an evaluation or simulation; a training run
 
 
 class RecorderError(RuntimeError):
@@ -77,28 +102,96 @@ def node_color(node: int) -> tuple[int, int, int]:
     return NODE_COLORS[(node - 1) % len(NODE_COLORS)]
 
 
-def blueprint() -> rrb.Blueprint:
-    """The default layout: map and events on the left, AoI and battery on the right."""
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial3DView(origin="world", name="map"),
-                rrb.TextLogView(origin="events", name="events"),
-                row_shares=[3, 1],
+def map_view(scenario: Scenario) -> rrb.Spatial3DView:
+    """The grid seen from above, slightly from the south (north up, east right), framing all cells."""
+    c, g = scenario.cell_size_m, scenario.grid_size
+    centre_m = c * (g - 1) / 2
+    span_m = c * g
+    return rrb.Spatial3DView(
+        origin="world",
+        name="map",
+        line_grid=False,  # the cells are drawn; the viewer's own infinite grid only adds noise
+        eye_controls=rrb.EyeControls3D(
+            kind=rrb.Eye3DKind.Orbital,
+            position=(centre_m, centre_m - 0.25 * span_m, 1.1 * span_m),
+            look_target=(centre_m, centre_m, 0.0),
+            eye_up=(0.0, 0.0, 1.0),
+        ),
+    )
+
+
+def geo_map_zoom(scenario: Scenario, lat_deg: float = 45.0, panel_px: float = 360.0) -> float:
+    """The OpenStreetMap zoom level at which the grid spans about `panel_px` points of a map view."""
+    metres_per_px_at_zoom_0 = 156543.03392 * math.cos(math.radians(lat_deg))
+    return math.log2(metres_per_px_at_zoom_0 * panel_px / (1.3 * scenario.cell_size_m * scenario.grid_size))
+
+
+def _series(origin: str, name: str, contents: list[str] | None = None) -> rrb.TimeSeriesView:
+    # The whole timeline in view: the viewer would otherwise frame only the time around its cursor.
+    whole = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+    return rrb.TimeSeriesView(
+        origin=origin, contents=contents or "$origin/**", name=name, axis_x=rrb.TimeAxis(view_range=whole)
+    )
+
+
+def _documents() -> list[rrb.TextDocumentView]:
+    # One text document per view: the viewer shows only one at a time.
+    return [
+        rrb.TextDocumentView(origin="scenario", name="scenario"),
+        rrb.TextDocumentView(origin="policy", name="policy"),
+    ]
+
+
+def _layout(kind: str, scenario: Scenario) -> rrb.Container:
+    aoi = _series("aoi", "AoI")
+    battery = _series("battery", "battery (quanta)")
+    cost = _series("cost", "cost")
+    slack = _series("uav", "slack")
+    if kind == "training":
+        return rrb.Vertical(
+            _series(
+                "train",
+                "G: greedy policy, best known, lower bound",
+                ["$origin/greedy_sum_aoi", "$origin/best_known_sum_aoi", "$origin/lower_bound_sum_aoi"],
             ),
+            rrb.Horizontal(
+                _series("train/loss", "TD loss"), _series("train/epsilon", "epsilon"), rrb.Tabs(*_documents())
+            ),
+            row_shares=[3, 2],
+        )
+    if kind == "episode":
+        return rrb.Horizontal(
+            map_view(scenario),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="aoi", name="AoI"),
-                rrb.TimeSeriesView(origin="battery", name="battery (quanta)"),
+                aoi,
                 rrb.Tabs(
-                    rrb.TimeSeriesView(origin="cost", name="cost"),
-                    rrb.TimeSeriesView(origin="uav", name="slack"),
-                    rrb.TimeSeriesView(origin="vehicle", name="vehicle"),
-                    rrb.TimeSeriesView(origin="train", name="training"),
-                    rrb.TextDocumentView(contents=["/scenario", "/policy"], name="scenario"),
+                    battery, cost, slack, rrb.TextLogView(origin="events", name="events"), *_documents()
                 ),
             ),
             column_shares=[3, 2],
+        )
+    return rrb.Horizontal(
+        rrb.Vertical(map_view(scenario), rrb.TextLogView(origin="events", name="events"), row_shares=[3, 1]),
+        rrb.Vertical(
+            rrb.MapView(origin="geo", name="geographic map", zoom=geo_map_zoom(scenario)),
+            aoi,
+            rrb.Tabs(battery, cost, slack, _series("vehicle", "vehicle"), *_documents()),
         ),
+        column_shares=[3, 2],
+    )
+
+
+def blueprint(kind: str, scenario: Scenario) -> rrb.Blueprint:
+    """The layout a recording of `kind` opens on: a flight on the map, the events and the AoI; an
+    episode (evaluation or simulation) on the map and the AoI; a training run on its curves."""
+    if kind not in KINDS:
+        raise ValueError(f"recording kind {kind!r} is not one of {' '.join(KINDS)}")
+    return rrb.Blueprint(
+        _layout(kind, scenario),
+        # Side panels folded: the views get the window; the viewer's buttons open them again.
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
     )
 
 
@@ -112,7 +205,8 @@ class Recorder:
     """Writes one rerun recording of a mission (or a training run) of `model`'s scenario.
 
     `path`: the `.rrd` file to write; `spawn`: also stream to a newly spawned viewer. At least one
-    of the two is required. `policy` and `checkpoint` are recorded as a static text document.
+    of the two is required. `kind` (one of `KINDS`) picks the layout the recording opens on.
+    `policy` and `checkpoint` are recorded as a static text document.
     """
 
     def __init__(
@@ -121,10 +215,12 @@ class Recorder:
         *,
         path: str | Path | None = None,
         spawn: bool = False,
+        kind: str = "episode",
         policy: str = "",
         checkpoint: str | None = None,
         application_id: str = "uav-aoi-planner",
     ):
+        layout = blueprint(kind, model.scenario)
         if path is None and not spawn:
             raise RecorderError("a recording needs a file to write or a viewer to spawn")
         if (
@@ -145,6 +241,9 @@ class Recorder:
         self._slot = 0  # events before the first slot (pre-flight) go at slot 0
         self._mission_time_s: float | None = None
         self._trajectory: list[tuple[float, float, float]] = []
+        self._updates: list[tuple[list[tuple[float, float, float]], tuple[int, int, int]]] = []
+        self._origin: GeoOrigin | None = None  # set by log_map: where the grid lies on the Earth
+        self._track: list[tuple[float, float]] = []
         self._linked = False
         self._arrived = False
         self._styled: set[str] = set()
@@ -163,7 +262,7 @@ class Recorder:
         if spawn:
             rr.spawn(connect=False, recording=self.rec, executable_path=_viewer_executable())
             sinks.append(rr.GrpcSink())
-        self.rec.set_sinks(*sinks, default_blueprint=blueprint())
+        self.rec.set_sinks(*sinks, default_blueprint=layout)
         self.rec.send_recording_name(f"{scenario.name} {policy}".strip())
         self._log_static(policy, checkpoint)
 
@@ -198,12 +297,17 @@ class Recorder:
         self._log_documents(policy, checkpoint)
         self._log_styles()
 
-    def _log_grid(self) -> None:
+    def _grid_strips_m(self) -> list[list[tuple[float, float]]]:
+        """The cell boundaries as (east_m, north_m) segments: half a cell off the centres."""
         g, c = self.model.grid_size, self._cell_m
-        lo, hi = -c / 2, c * (g - 0.5)  # cell boundaries lie half a cell off the centres
+        lo, hi = -c / 2, c * (g - 0.5)
         edges = [c * (k - 0.5) for k in range(g + 1)]
-        strips = [[(x, lo, 0.0), (x, hi, 0.0)] for x in edges] + [[(lo, y, 0.0), (hi, y, 0.0)] for y in edges]
-        self.rec.log("world/grid", rr.LineStrips3D(strips, colors=GRID_COLOR, radii=0.5), static=True)
+        return [[(x, lo), (x, hi)] for x in edges] + [[(lo, y), (hi, y)] for y in edges]
+
+    def _log_grid(self) -> None:
+        strips = [[(x, y, 0.0) for x, y in strip] for strip in self._grid_strips_m()]
+        radius_m = self._cell_m * GRID_RADIUS_CELLS
+        self.rec.log("world/grid", rr.LineStrips3D(strips, colors=GRID_COLOR, radii=radius_m), static=True)
 
     def _log_nodes(self) -> None:
         m = self.model.num_nodes
@@ -213,7 +317,7 @@ class Recorder:
                 [self._node_m(k) for k in range(1, m + 1)],
                 colors=[node_color(k) for k in range(1, m + 1)],
                 labels=[f"node {k}" for k in range(1, m + 1)],
-                radii=self._cell_m / 8,
+                radii=self._cell_m * NODE_RADIUS_CELLS,
                 show_labels=True,
             ),
             static=True,
@@ -244,13 +348,22 @@ class Recorder:
         c = self._cell_m
         self.rec.log(
             "world/uav",
-            rr.Points3D.from_fields(colors=UAV_COLOR, radii=c / 10, labels="UAV", show_labels=True),
+            rr.Points3D.from_fields(
+                colors=UAV_COLOR, radii=c * UAV_RADIUS_CELLS, labels="UAV", show_labels=True
+            ),
             static=True,
         )
         self.rec.log(
-            "world/trajectory", rr.LineStrips3D.from_fields(colors=UAV_COLOR, radii=1.5), static=True
+            "world/trajectory",
+            rr.LineStrips3D.from_fields(colors=TRAJECTORY_COLOR, radii=c * TRAJECTORY_RADIUS_CELLS),
+            static=True,
         )
-        self.rec.log("world/schedule", rr.LineStrips3D.from_fields(radii=2.0), static=True)
+        self.rec.log(
+            "world/schedule", rr.LineStrips3D.from_fields(radii=c * SCHEDULE_RADIUS_CELLS), static=True
+        )
+        self.rec.log(
+            "world/updates", rr.LineStrips3D.from_fields(radii=c * UPDATES_RADIUS_CELLS), static=True
+        )
         for k in range(1, self.model.num_nodes + 1):
             style = rr.SeriesLines(names=f"node {k}", colors=node_color(k))
             self.rec.log(f"aoi/node_{k}", style, static=True)
@@ -270,15 +383,73 @@ class Recorder:
             self.rec.log(
                 "world/vehicle",
                 rr.Points3D.from_fields(
-                    colors=VEHICLE_COLOR, radii=self._cell_m / 12, labels="vehicle", show_labels=True
+                    colors=VEHICLE_COLOR,
+                    radii=self._cell_m * VEHICLE_RADIUS_CELLS,
+                    labels="vehicle",
+                    show_labels=True,
                 ),
                 static=True,
             )
             self._log_series_names((("vehicle/battery_pct", "battery %"),))
         else:
             self._log_series_names(
-                (("train/loss", "loss"), ("train/greedy_sum_aoi", "greedy G"), ("train/epsilon", "epsilon"))
+                (
+                    ("train/loss", "TD loss"),
+                    ("train/epsilon", "epsilon"),
+                )
             )
+            for entity, name, color in (
+                ("train/greedy_sum_aoi", "greedy G", TRAJECTORY_COLOR),
+                ("train/best_known_sum_aoi", "best known G", ROUTE_COLOR),
+                ("train/lower_bound_sum_aoi", "lower bound on G", START_COLOR),
+            ):
+                self.rec.log(entity, rr.SeriesLines(names=name, colors=color), static=True)
+
+    # --- the map --------------------------------------------------------------------------------
+    def log_map(self, origin: GeoOrigin, actions: list[int]) -> None:
+        """Place the grid on the Earth: cell (0, 0) centred on `origin`. Logs the cells, the nodes
+        and the route that `actions` plan (L_u(1) up to the arrival at L_f) as latitude and
+        longitude; from then on every reported vehicle position also extends `geo/track`."""
+        self._origin = origin
+        c = self._cell_m
+
+        def lat_lon(east_m: float, north_m: float) -> tuple[float, float]:
+            return enu_to_geodetic(east_m, north_m, origin)
+
+        grid = [[lat_lon(*p) for p in strip] for strip in self._grid_strips_m()]
+        self.rec.log(
+            "geo/grid",
+            rr.GeoLineStrings(lat_lon=grid, colors=GRID_COLOR, radii=rr.Radius.ui_points(1.0)),
+            static=True,
+        )
+        m = self.model.num_nodes
+        self.rec.log(
+            "geo/nodes",
+            rr.GeoPoints(
+                lat_lon=[lat_lon(*self._node_m(k)[:2]) for k in range(1, m + 1)],
+                colors=[node_color(k) for k in range(1, m + 1)],
+                radii=c * NODE_RADIUS_CELLS,
+            ),
+            static=True,
+        )
+        states, _ = self.model.rollout(self.model.complete(list(actions)))
+        arrival = next((k for k, s in enumerate(states) if self.model.arrived(s)), len(states) - 1)
+        route = [lat_lon(*self.cell_position_m(s.cell, 0.0)[:2]) for s in states[: arrival + 1]]
+        self.rec.log(
+            "geo/route",
+            rr.GeoLineStrings(lat_lon=[route], colors=ROUTE_COLOR, radii=c * TRAJECTORY_RADIUS_CELLS * 2),
+            static=True,
+        )
+        self.rec.log(
+            "geo/vehicle",
+            rr.GeoPoints.from_fields(colors=VEHICLE_COLOR, radii=c * VEHICLE_RADIUS_CELLS),
+            static=True,
+        )
+        self.rec.log(
+            "geo/track",
+            rr.GeoLineStrings.from_fields(colors=TRAJECTORY_COLOR, radii=c * TRAJECTORY_RADIUS_CELLS),
+            static=True,
+        )
 
     # --- per slot -------------------------------------------------------------------------------
     def _log_position(self, cell: tuple[int, int], vehicle_enu_m: tuple[float, float, float] | None) -> None:
@@ -289,12 +460,20 @@ class Recorder:
         if vehicle_enu_m is not None:
             self._style_once("vehicle")
             self.rec.log("world/vehicle", rr.Points3D([vehicle_enu_m]))
+            if self._origin is not None:
+                self._track.append(enu_to_geodetic(vehicle_enu_m[0], vehicle_enu_m[1], self._origin))
+                self.rec.log("geo/vehicle", rr.GeoPoints(lat_lon=[self._track[-1]]))
+                self.rec.log("geo/track", rr.GeoLineStrings(lat_lon=[self._track]))
 
     def _log_schedule(self, state: State, node: int) -> None:
         if node:
+            link = [self._uav_m(state.cell), self._node_m(node)]
+            self.rec.log("world/schedule", rr.LineStrips3D([link], colors=node_color(node)))
+            # The slot's link is gone after its slot; the history keeps where each update came from.
+            self._updates.append((link, node_color(node)))
             self.rec.log(
-                "world/schedule",
-                rr.LineStrips3D([[self._uav_m(state.cell), self._node_m(node)]], colors=node_color(node)),
+                "world/updates",
+                rr.LineStrips3D([u[0] for u in self._updates], colors=[u[1] for u in self._updates]),
             )
             quanta = self.model.transmit_quanta_at(state.cell)[node - 1]
             self.rec.log(
@@ -387,14 +566,20 @@ class Recorder:
         loss: float | None = None,
         greedy_sum_aoi: float | None = None,
         epsilon: float | None = None,
+        best_known_sum_aoi: float | None = None,
+        lower_bound_sum_aoi: float | None = None,
     ) -> None:
-        """Training curves at environment step `step`: TD loss, greedy G, exploration epsilon."""
+        """Training curves at environment step `step`: TD loss, greedy G, exploration epsilon, and
+        the G the greedy policy is measured against: the best known (a plan's G, exact or beam
+        search) and, where one is given, a lower bound on the optimum."""
         self._style_once("train")
         self.rec.reset_time()
         self.rec.set_time(STEP, sequence=step)
         for entity, value in (
             ("train/loss", loss),
             ("train/greedy_sum_aoi", greedy_sum_aoi),
+            ("train/best_known_sum_aoi", best_known_sum_aoi),
+            ("train/lower_bound_sum_aoi", lower_bound_sum_aoi),
             ("train/epsilon", epsilon),
         ):
             if value is not None:
