@@ -90,6 +90,9 @@ NODE_RADIUS_CELLS = 1 / 6
 UAV_RADIUS_CELLS = 1 / 7
 VEHICLE_RADIUS_CELLS = 1 / 12
 
+SLOTS_PER_S = 200.0  # playback speed on the slot timeline
+TRAINING_STEPS_PER_S = 20_000.0  # on the step timeline (environment steps)
+
 KINDS = ("flight", "episode", "training")  # a flight; an evaluation or simulation; a training run
 
 
@@ -191,7 +194,13 @@ def blueprint(kind: str, scenario: Scenario) -> rrb.Blueprint:
         # Side panels folded: the views get the window; the viewer's buttons open them again.
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed"),
+        # The viewer plays a file from its start when it opens: fast enough that it shows the end
+        # (the whole trajectory, all updates) by the time anyone looks; the timeline still scrubs.
+        rrb.TimePanel(
+            state="collapsed",
+            timeline=STEP if kind == "training" else SLOT,
+            fps=TRAINING_STEPS_PER_S if kind == "training" else SLOTS_PER_S,
+        ),
     )
 
 
