@@ -89,6 +89,11 @@ UPDATES_RADIUS_CELLS = 1 / 50
 NODE_RADIUS_CELLS = 1 / 6
 UAV_RADIUS_CELLS = 1 / 7
 VEHICLE_RADIUS_CELLS = 1 / 12
+# The geographic map is zoomed out further (the grid in ~300 points): its lines are wider, the
+# planned route wider still so that it shows around the track flown over it.
+GEO_ROUTE_RADIUS_CELLS = 1 / 8
+GEO_TRACK_RADIUS_CELLS = 1 / 16
+GEO_VEHICLE_RADIUS_CELLS = 1 / 8
 
 SLOTS_PER_S = 200.0  # playback speed on the slot timeline
 TRAINING_STEPS_PER_S = 20_000.0  # on the step timeline (environment steps)
@@ -395,7 +400,7 @@ class Recorder:
                     colors=VEHICLE_COLOR,
                     radii=self._cell_m * VEHICLE_RADIUS_CELLS,
                     labels="vehicle",
-                    show_labels=True,
+                    show_labels=False,  # it sits on the UAV: two labels there would garble "UAV"
                 ),
                 static=True,
             )
@@ -446,17 +451,17 @@ class Recorder:
         route = [lat_lon(*self.cell_position_m(s.cell, 0.0)[:2]) for s in states[: arrival + 1]]
         self.rec.log(
             "geo/route",
-            rr.GeoLineStrings(lat_lon=[route], colors=ROUTE_COLOR, radii=c * TRAJECTORY_RADIUS_CELLS * 2),
+            rr.GeoLineStrings(lat_lon=[route], colors=ROUTE_COLOR, radii=c * GEO_ROUTE_RADIUS_CELLS),
             static=True,
         )
         self.rec.log(
             "geo/vehicle",
-            rr.GeoPoints.from_fields(colors=VEHICLE_COLOR, radii=c * VEHICLE_RADIUS_CELLS),
+            rr.GeoPoints.from_fields(colors=VEHICLE_COLOR, radii=c * GEO_VEHICLE_RADIUS_CELLS),
             static=True,
         )
         self.rec.log(
             "geo/track",
-            rr.GeoLineStrings.from_fields(colors=TRAJECTORY_COLOR, radii=c * TRAJECTORY_RADIUS_CELLS),
+            rr.GeoLineStrings.from_fields(colors=TRAJECTORY_COLOR, radii=c * GEO_TRACK_RADIUS_CELLS),
             static=True,
         )
 
