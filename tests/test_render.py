@@ -24,7 +24,7 @@ from twin.model import Model
 from twin.scenario import load_scenario
 
 WINDOW = "1600x1000"
-VIEWER_TIMEOUT_S = 180  # ~7 s on an idle machine; a loaded 2-core runner can take several times that
+VIEWER_TIMEOUT_S = 120  # ~7 s on an idle machine, 20-30 s on this loaded 2-core one: generous
 # The flight layout's 3D map: the left three fifths, below the top bar, above the events table.
 MAP_PANEL = (slice(0.05, 0.70), slice(0.0, 0.58))  # (rows, columns) as fractions of the screenshot
 COLOR_TOLERANCE = 40  # per channel: anti-aliasing and blending soften a line's edges
