@@ -15,6 +15,7 @@ from mission.geo import (
     from_e7,
     geodetic_to_cell,
     geodetic_to_enu,
+    geodetic_to_grid_m,
     to_e7,
 )
 
@@ -96,12 +97,24 @@ def test_position_is_snapped_to_the_nearest_cell():
 
 def test_position_off_the_grid_is_a_clear_error():
     lat_deg, lon_deg, _ = pymap3d.enu2geodetic(-80.0, 300.0, 0.0, CMAC.lat_deg, CMAC.lon_deg, CMAC.alt_amsl_m)
-    with pytest.raises(ValueError, match=r"80\.0 m east.*outside the 11 x 11 grid of 100 m cells") as error:
+    with pytest.raises(
+        ValueError, match=r"80\.0 m along x.*outside the 11 x 11 grid of 100 m cells"
+    ) as error:
         geodetic_to_cell(lat_deg, lon_deg, 100.0, CMAC, 11)
-    assert "-80.0 m east and 300.0 m north" in str(error.value)
+    assert "-80.0 m along x and 300.0 m along y" in str(error.value)
 
 
 def test_other_origins_work():
     origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0)
     lat_deg, lon_deg = cell_to_geodetic((2, 9), 50.0, origin)
+    assert geodetic_to_cell(lat_deg, lon_deg, 50.0, origin, 10) == (2, 9)
+
+
+def test_a_heading_turns_the_grid_clockwise_from_north():
+    """Heading 90: +y points east and +x south; the cell centre is where that puts it."""
+    origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0, heading_deg=90.0)
+    lat_deg, lon_deg = cell_to_geodetic((2, 9), 50.0, origin)
+    east_m, north_m = geodetic_to_enu(lat_deg, lon_deg, origin)
+    assert (east_m, north_m) == pytest.approx((450.0, -100.0), abs=1e-3)
+    assert geodetic_to_grid_m(lat_deg, lon_deg, origin) == pytest.approx((100.0, 450.0), abs=1e-3)
     assert geodetic_to_cell(lat_deg, lon_deg, 50.0, origin, 10) == (2, 9)

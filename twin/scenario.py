@@ -19,6 +19,8 @@ from typing import Any
 
 import yaml
 
+from twin.geodesy import geodetic_to_grid_m
+
 # beta0 = (2^20 - 1) * 1e-6 makes e_T = 1 + dx^2 + dy^2 quanta exactly for h = c = 100 m (docs/model.md).
 PAPER_BETA0 = 1.048575
 
@@ -39,13 +41,31 @@ class Radio:
 
 
 @dataclass(frozen=True)
+class Geo:
+    """Where the grid lies on the map (the scenario's optional `geo` block)."""
+
+    origin: tuple[float, float]  # (lat_deg, lon_deg) of the centre of cell (0, 0)
+    altitude_m: float | None = None  # ground altitude AMSL at the origin; None: the vehicle's home's
+    heading_deg: float = 0.0  # direction of +y, clockwise from true north
+
+    def to_dict(self) -> dict[str, Any]:
+        body: dict[str, Any] = {"origin": list(self.origin)}
+        if self.altitude_m is not None:
+            body["altitude_m"] = self.altitude_m
+        body["heading_deg"] = self.heading_deg
+        return body
+
+
+@dataclass(frozen=True)
 class Node:
     """One ground node m."""
 
-    cell: tuple[int, int]  # L_m, grid indices (x east, y north)
+    cell: tuple[int, int]  # L_m, grid indices (x east, y north; rotated by geo.heading_deg)
     battery_quanta: int  # e_max,m: the battery starts full
     aoi_max: int = 50  # A_max,m
     weight: float = 1.0  # lambda_m
+    position: tuple[float, float] | None = None  # (lat_deg, lon_deg) given instead of the cell
+    snap_m: float | None = None  # distance from `position` to the centre of `cell`
 
 
 @dataclass(frozen=True)
@@ -62,6 +82,7 @@ class Scenario:
     nodes: tuple[Node, ...]
     radio: Radio = Radio()
     initial_aoi: int = 1  # A_m(1)
+    geo: Geo | None = None  # where the grid lies on the map; None: the start cell at the vehicle's home
 
     @property
     def num_nodes(self) -> int:
@@ -69,6 +90,17 @@ class Scenario:
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as a plain mapping, the YAML format `load_scenario` reads."""
+        body = self._model_dict()
+        if self.geo is not None:
+            body["geo"] = self.geo.to_dict()
+        for node, node_body in zip(self.nodes, body["nodes"]):
+            if node.position is not None:  # as the file gave it; loading snaps it to the same cell
+                node_body.pop("cell")
+                node_body["position"] = list(node.position)
+        return body
+
+    def _model_dict(self) -> dict[str, Any]:
+        """The numbers of the model alone: cells, not where the grid lies on the map."""
         return {
             "name": self.name,
             "grid_size": self.grid_size,
@@ -95,7 +127,7 @@ class Scenario:
 
     def content_hash(self) -> str:
         """SHA-256 of everything but the name: two scenarios with the same numbers share it."""
-        body = self.to_dict()
+        body = self._model_dict()  # a geo block moves the grid, not the model: checkpoints still match
         body.pop("name")
         return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
@@ -126,9 +158,11 @@ _TOP_KEYS = {
     "nodes",
     "radio",
     "initial_aoi",
+    "geo",
 }
 _REQUIRED = {"grid_size", "cell_size_m", "height_m", "start", "final", "tau", "nodes"}
-_NODE_KEYS = {"cell", "battery_quanta", "aoi_max", "weight"}
+_NODE_KEYS = {"cell", "position", "battery_quanta", "aoi_max", "weight"}
+_GEO_KEYS = {"origin", "altitude_m", "heading_deg"}
 _RADIO_KEYS = {f.name for f in dataclasses.fields(Radio)}
 
 
@@ -179,6 +213,17 @@ class FieldChecker:
             )
         return (x, y)
 
+    def lat_lon(self, value: Any, field: str) -> tuple[float, float]:
+        if not isinstance(value, (list, tuple)) or len(value) != 2:
+            raise self.fail(field, "a position [LAT, LON] in degrees", value)
+        lat_deg = self.number(value[0], f"{field}[0]")
+        lon_deg = self.number(value[1], f"{field}[1]")
+        if not -90.0 <= lat_deg <= 90.0:
+            raise self.fail(f"{field}[0]", "a latitude in [-90, 90] degrees", value[0])
+        if not -180.0 <= lon_deg <= 180.0:
+            raise self.fail(f"{field}[1]", "a longitude in [-180, 180] degrees", value[1])
+        return lat_deg, lon_deg
+
     def keys(self, mapping: Any, allowed: set[str], field: str, required: Collection[str] = frozenset()):
         if not isinstance(mapping, dict):
             raise self.fail(field or "(top level)", "a mapping", mapping)
@@ -190,6 +235,40 @@ class FieldChecker:
             if key not in mapping:
                 where = f"{field}.{key}" if field else key
                 raise self.fail(where, "a value (required field is missing)")
+
+
+def _geo(check: FieldChecker, data: Any) -> Geo:
+    check.keys(data, _GEO_KEYS, "geo", {"origin"})
+    origin = check.lat_lon(data["origin"], "geo.origin")
+    altitude_m = (
+        None if data.get("altitude_m") is None else check.number(data["altitude_m"], "geo.altitude_m")
+    )
+    heading_deg = check.number(data.get("heading_deg", 0.0), "geo.heading_deg")
+    return Geo(origin=origin, altitude_m=altitude_m, heading_deg=heading_deg)
+
+
+def _snap(
+    check: FieldChecker,
+    field: str,
+    position: tuple[float, float],
+    geo: Geo,
+    grid_size: int,
+    cell_size_m: float,
+) -> tuple[tuple[int, int], float]:
+    """The cell whose centre is nearest to `position`, and the distance to it; refused beyond half a
+    cell diagonal (the position is off the grid)."""
+    x_m, y_m = geodetic_to_grid_m(*position, *geo.origin, geo.altitude_m or 0.0, geo.heading_deg)
+    cell = tuple(min(max(round(v / cell_size_m), 0), grid_size - 1) for v in (x_m, y_m))
+    snap_m = math.hypot(x_m - cell[0] * cell_size_m, y_m - cell[1] * cell_size_m)
+    if snap_m > cell_size_m * math.sqrt(2) / 2:
+        raise check.fail(
+            field,
+            f"a position on the {grid_size} x {grid_size} grid of {cell_size_m:g} m cells "
+            f"(it is {x_m:.1f} m along x and {y_m:.1f} m along y from the origin, {snap_m:.1f} m "
+            f"from the nearest cell centre {list(cell)}, more than half a cell diagonal)",
+            list(position),
+        )
+    return (int(cell[0]), int(cell[1])), snap_m
 
 
 def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None = None) -> Scenario:
@@ -211,6 +290,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None =
             tau,
         )
     initial_aoi = check.integer(data.get("initial_aoi", 1), "initial_aoi", minimum=1)
+    geo = None if data.get("geo") is None else _geo(check, data["geo"])
 
     radio_data = data.get("radio", {})
     check.keys(radio_data, _RADIO_KEYS, "radio")
@@ -229,8 +309,19 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None =
     nodes = []
     for i, node_data in enumerate(nodes_data):
         field = f"nodes[{i}]"
-        check.keys(node_data, _NODE_KEYS, field, {"cell", "battery_quanta"})
-        cell = check.cell(node_data["cell"], f"{field}.cell", grid_size)
+        check.keys(node_data, _NODE_KEYS, field, {"battery_quanta"})
+        if ("cell" in node_data) == ("position" in node_data):
+            raise check.fail(field, "either a cell [x, y] or a position [LAT, LON], not both or neither")
+        position, snap_m = None, None
+        if "cell" in node_data:
+            cell = check.cell(node_data["cell"], f"{field}.cell", grid_size)
+        elif geo is None:
+            raise check.fail(
+                f"{field}.position", "a geo block with the grid's origin to place it (none given)"
+            )
+        else:
+            position = check.lat_lon(node_data["position"], f"{field}.position")
+            cell, snap_m = _snap(check, f"{field}.position", position, geo, grid_size, cell_size_m)
         battery = node_data["battery_quanta"]
         if isinstance(battery, int) and not isinstance(battery, bool) and battery < 0:
             raise check.fail(
@@ -244,7 +335,16 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None =
         weight = check.number(weight, f"{field}.weight")
         if weight <= 0:
             raise check.fail(f"{field}.weight", "a weight > 0 (weights must be positive)", weight)
-        nodes.append(Node(cell=cell, battery_quanta=battery, aoi_max=aoi_max, weight=weight))
+        nodes.append(
+            Node(
+                cell=cell,
+                battery_quanta=battery,
+                aoi_max=aoi_max,
+                weight=weight,
+                position=position,
+                snap_m=snap_m,
+            )
+        )
 
     scenario_name = data.get("name", name if name is not None else Path(source).stem)
     if not isinstance(scenario_name, str) or not scenario_name:
@@ -260,6 +360,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", name: str | None =
         nodes=tuple(nodes),
         radio=radio,
         initial_aoi=initial_aoi,
+        geo=geo,
     )
 
 
