@@ -252,17 +252,26 @@ def default_fly_policy(model: Model) -> str:
 
 
 def cmd_plan(args) -> int:
-    from mission.wpl import write_wpl
-    from planner.flight.plan import grid_origin, plan_mission
+    from pathlib import Path
+
+    from planner.flight.plan import PLAN_FORMATS, grid_origin, plan_mission, snapped_nodes, write_planned
     from planner.policies.base import run_episode
 
+    if Path(args.out).suffix.lower() not in PLAN_FORMATS:
+        raise UsageError(
+            f"--out {args.out}: expected a file ending in {', '.join(PLAN_FORMATS)} (the format follows it)"
+        )
     model = Model(load_scenario(args.scenario))
+    for line in snapped_nodes(model.scenario):
+        print(line)
     policy = make_cli_policy(args.policy, model)
     sum_aoi, actions = run_episode(model, policy, seed=args.seed)
-    mission = plan_mission(model, actions, grid_origin(model.scenario, args.home))
-    write_wpl(args.out, mission.items)
+    origin = grid_origin(model.scenario, args.home)
+    mission = plan_mission(model, actions, origin)
+    kind = write_planned(args.out, model, mission, origin)
+    suffix = "" if kind == "QGC WPL 110" else f" ({kind})"
     print(
         f"{args.out}: {len(mission.items)} mission items, {mission.slots} slots, policy "
-        f"{policy.name}, planned G = {_fmt(sum_aoi)}"
+        f"{policy.name}, planned G = {_fmt(sum_aoi)}{suffix}"
     )
     return 0

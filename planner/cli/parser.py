@@ -337,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "plan",
-        help="write the planned mission as a QGC WPL 110 file",
+        help="write the planned mission as a QGC WPL 110, QGroundControl .plan or GeoJSON file",
         description="Plan the episode in the twin and write it as a mission that "
         "QGroundControl, Mission Planner and MAVProxy load: home, "
         "take-off, a waypoint per slot, the schedule as "
@@ -347,14 +347,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy", default="exact", metavar="POLICY", help="distance, random, exact (default) or beam"
     )
-    p.add_argument("--out", required=True, metavar="FILE.waypoints", help="the file to write")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE",
+        help="the file to write; its extension picks the format: .waypoints (QGC WPL 110), "
+        ".plan (QGroundControl's JSON plan: mission, fence, rally points), .geojson (route, "
+        "nodes and scheduled updates for GIS tools)",
+    )
     p.add_argument(
         "--home",
         type=_home,
         default=None,
         metavar="LAT,LON,ALT",
         help="the vehicle's home, where the start cell is placed (default: ArduPilot "
-        "SITL's CMAC, -35.363261,149.165230,584)",
+        "SITL's CMAC, -35.363261,149.165230,584); a scenario's geo block places the grid instead",
     )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
     p.set_defaults(func=cmd_plan)
