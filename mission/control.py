@@ -571,3 +571,36 @@ class GroundLink:
         )
         if result == mavlink.MAV_RESULT_UNSUPPORTED:
             self.set_mode("LAND")
+
+
+PARAM_TIMEOUT_S = 1.0  # a vehicle that serves parameters answers a PARAM_REQUEST_READ within a few ms
+WPNAV_SPEED_DEFAULT_CM_S = 1000.0  # ArduCopter's default WPNAV_SPEED
+
+
+def read_param(link: GroundLink, name: str, timeout_s: float = PARAM_TIMEOUT_S) -> float | None:
+    """The vehicle's parameter `name` (PARAM_REQUEST_READ, answered by PARAM_VALUE), or None when it
+    does not answer within `timeout_s`."""
+    request = mavlink.MAVLink_param_request_read_message(
+        link.target_system, link.target_component, name.encode("ascii"), -1
+    )
+    with link.inbox(("PARAM_VALUE",)) as box:
+        link.send(request)
+        deadline = time.monotonic() + timeout_s
+        while (remaining_s := deadline - time.monotonic()) > 0:
+            message = box.get(remaining_s)
+            if message is None or message.get_srcSystem() != link.target_system:
+                continue
+            param_id = message.param_id
+            param_id = param_id.decode("ascii", "replace") if isinstance(param_id, bytes) else param_id
+            if param_id.rstrip("\x00") == name:
+                return float(message.param_value)
+    return None
+
+
+def wpnav_speed_m_s(link: GroundLink, timeout_s: float = PARAM_TIMEOUT_S) -> tuple[float, str]:
+    """The vehicle's horizontal waypoint speed WPNAV_SPEED in m/s and where it came from: the
+    vehicle, or ArduCopter's default (1000 cm/s) when the vehicle does not answer."""
+    value_cm_s = read_param(link, "WPNAV_SPEED", timeout_s)
+    if value_cm_s is None or not math.isfinite(value_cm_s) or value_cm_s <= 0:
+        return WPNAV_SPEED_DEFAULT_CM_S / 100.0, "ArduCopter's default, the vehicle did not answer"
+    return value_cm_s / 100.0, "read from the vehicle"

@@ -22,6 +22,7 @@ from mission.control import (
     LinkError,
     Position,
     Telemetry,
+    wpnav_speed_m_s,
 )
 from mission.items import build_mission
 from mission.protocol import upload_mission
@@ -65,7 +66,7 @@ class FakeCopter:
     ignore before answering. Heartbeats at 20 Hz so that mode changes show quickly.
     """
 
-    def __init__(self, *, results=None, drop_commands=0, system=1, component=1):
+    def __init__(self, *, results=None, drop_commands=0, system=1, component=1, params=None):
         self.conn = mavutil.mavlink_connection(
             "udpin:127.0.0.1:0", source_system=system, source_component=component
         )
@@ -73,6 +74,7 @@ class FakeCopter:
         self.port = self.conn.port.getsockname()[1]
         self.results = dict(results or {})
         self.drop_commands = drop_commands
+        self.params = dict(params or {})  # answered to PARAM_REQUEST_READ by name
         self.custom_mode = ACM_MODES["STABILIZE"]
         self.armed = False
         self.received = []
@@ -111,6 +113,17 @@ class FakeCopter:
                 self._on_command(message)
             elif message.get_type() == "SET_MODE":
                 self.custom_mode = message.custom_mode
+            elif message.get_type() == "PARAM_REQUEST_READ" and message.param_id in self.params:
+                names = sorted(self.params)
+                self.send(
+                    mavlink.MAVLink_param_value_message(
+                        message.param_id.encode(),
+                        self.params[message.param_id],
+                        mavlink.MAV_PARAM_TYPE_REAL32,
+                        len(names),
+                        names.index(message.param_id),
+                    )
+                )
 
     def _on_command(self, message):
         if self.drop_commands > 0:
@@ -482,3 +495,19 @@ def test_mission_upload_runs_over_the_ground_link_to_mavsdk():
         ]
     finally:
         sdk.destroy()
+
+
+def test_wpnav_speed_is_read_from_a_vehicle_that_answers_param_request_read(connected):
+    copter, link = connected(params={"WPNAV_SPEED": 1500.0})
+    assert wpnav_speed_m_s(link) == (15.0, "read from the vehicle")
+    (request,) = copter.of_type("PARAM_REQUEST_READ")
+    assert (request.param_id, request.param_index) == ("WPNAV_SPEED", -1)
+
+
+def test_wpnav_speed_falls_back_to_arducopters_default_when_the_vehicle_does_not_answer(connected):
+    copter, link = connected()
+    started = time.monotonic()
+    speed_m_s, source = wpnav_speed_m_s(link, timeout_s=0.3)
+    assert (speed_m_s, source) == (10.0, "ArduCopter's default, the vehicle did not answer")
+    assert 0.3 <= time.monotonic() - started < 1.0
+    assert len(copter.of_type("PARAM_REQUEST_READ")) == 1
