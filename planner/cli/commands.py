@@ -185,6 +185,12 @@ def cmd_fly(args) -> int:
 
     if not args.twin:
         raise UsageError("ground-node state (AoI, batteries) comes only from the twin for now: add --twin")
+    from planner.flight.plan import snapped_nodes
+
+    if args.slot_seconds is not None and args.slot_seconds <= 0:
+        raise UsageError(f"--slot-seconds: expected a number > 0, got {args.slot_seconds:g}")
+    if args.max_ferry_m < 0:
+        raise UsageError(f"--max-ferry-m: expected a distance >= 0, got {args.max_ferry_m:g}")
     model = Model(load_scenario(args.scenario))
     policy = make_cli_policy(args.policy or default_fly_policy(model), model)
     log = (
@@ -192,6 +198,8 @@ def cmd_fly(args) -> int:
         if args.json
         else (lambda line: print(line, flush=True))
     )
+    for line in snapped_nodes(model.scenario):
+        log(f"-- {line}")
     with ExitStack() as stack:
         url = args.connect
         if url is None:
@@ -210,16 +218,26 @@ def cmd_fly(args) -> int:
             recorder = stack.enter_context(
                 Recorder(model, path=args.rrd, spawn=args.spawn, policy=policy.name)
             )
-        options = FlightOptions(mode=args.mode, speedup_hint=args.speedup)
+        options = FlightOptions(
+            mode=args.mode, speedup_hint=args.speedup, slot_s=args.slot_seconds, max_ferry_m=args.max_ferry_m
+        )
         summary = fly(model, policy, link, options, seed=args.seed, recorder=recorder, log=log)
     if args.json:
         _print_json({"policy": policy.name, **summary.to_json()})
         return 0
     late = ", ".join(map(str, summary.late_slots)) or "none"
+    ferry = f"; ferry {summary.ferry_m:.1f} m" if summary.ferry_m else ""
     print(
         f"flown G = {_fmt(summary.sum_aoi)} (the twin predicted {_fmt(summary.predicted_sum_aoi)} "
         f"for policy {policy.name}); late slots: {late}; mission time "
-        f"{summary.mission_seconds:.1f} s"
+        f"{summary.mission_seconds:.1f} s{ferry}"
+    )
+    ages = ", ".join(
+        f"node {m} mean {a['mean']:.1f} s, peak {a['peak']:.1f} s" for m, a in summary.aoi_seconds.items()
+    )
+    print(
+        f"AoI in seconds ({summary.slot_seconds:g} s slots): weighted mean "
+        f"{summary.weighted_mean_aoi_s:.1f} s; {ages}"
     )
     return 0
 

@@ -18,8 +18,10 @@ USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, ScenarioError, Infea
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
+    from mission.qgc_plan import PlanFileError
     from mission.wpl import WplError
     from planner.experiments.sweep import SpecError, SweepError
+    from planner.flight.ferry import FerryTooFar
     from planner.learning.checkpoint import CheckpointError
     from planner.policies.simulate import ActionsFileError
     from planner.recording.recorder import RecorderError
@@ -30,6 +32,8 @@ def _user_errors() -> tuple[type[BaseException], ...]:
         RecorderError,
         VehicleError,
         WplError,
+        PlanFileError,
+        FerryTooFar,
         CheckpointError,
         SpecError,
         SweepError,

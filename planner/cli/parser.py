@@ -275,7 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
         "uploaded and flown in AUTO); the twin advances with the "
         "vehicle's reported position. Without --connect it flies the "
         "embedded vehicle. The grid is placed with the start cell at "
-        "the vehicle's home.",
+        "the vehicle's home, or where the scenario's geo block puts it "
+        "(then the vehicle first ferries from home to the start cell).",
     )
     p.add_argument(
         "scenario",
@@ -325,12 +326,30 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="wait this long for the vehicle's heartbeat (default 10)",
     )
+    p.add_argument(
+        "--slot-seconds",
+        type=float,
+        default=None,
+        metavar="S",
+        help="a slot's duration in mission time (guided mode): the next slot starts when the cell "
+        "is reached and the slot time is up (default: one cell at the vehicle's WPNAV_SPEED plus "
+        "the speed ramps and 2 s settling, printed at the start)",
+    )
+    p.add_argument(
+        "--max-ferry-m",
+        type=float,
+        default=2000.0,
+        metavar="M",
+        help="refuse to fly when the start cell of a scenario's geo block is further than this "
+        "from the vehicle's home (default 2000)",
+    )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
     p.add_argument(
         "--json",
         action="store_true",
         help="print the summary {policy, sum_aoi, predicted_sum_aoi, late_slots, "
-        "mission_seconds, route} as JSON (progress goes to stderr)",
+        "mission_seconds, route, route_latlon, ferry_m, slot_seconds, aoi_seconds, "
+        "weighted_mean_aoi_s} as JSON (progress goes to stderr)",
     )
     _add_recording_arguments(p)
     p.set_defaults(func=cmd_fly)

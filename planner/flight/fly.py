@@ -16,11 +16,13 @@ from dataclasses import asdict, dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission.control import CommandRefused, GroundLink, LinkError
-from mission.geo import GeoOrigin, cell_to_enu, cell_to_geodetic, geodetic_to_enu
+from mission.control import CommandRefused, GroundLink, LinkError, wpnav_speed_m_s
+from mission.geo import GeoOrigin, cell_to_geodetic, cell_to_grid_m, geodetic_to_grid_m
 from mission.items import waypoint_slots
 from mission.protocol import upload_mission
-from planner.flight.plan import grid_origin, plan_mission
+from planner.flight.clock import aoi_seconds, default_slot_seconds
+from planner.flight.ferry import MAX_FERRY_M, check_ferry, ferry_distance_m
+from planner.flight.plan import grid_origin, plan_mission, route_latlon
 from planner.policies.base import Policy, run_episode
 from twin.model import MOVE_DELTAS, MOVES, Model, State
 
@@ -42,8 +44,9 @@ class FlightOptions:
 
     mode: str = "guided"  # guided: slot by slot; mission: the whole plan uploaded and flown in AUTO
     arrival_radius_m: float = 2.0  # the vehicle is "at" a cell within this of its centre
-    slot_min_s: float = 1.0  # a slot lasts at least the paper's unit slot: the update's airtime
-    slot_timeout_s: float = 60.0  # a slot still unfinished after this is late
+    slot_s: float | None = None  # a slot's duration (guided); None: one cell at WPNAV_SPEED + margin
+    slot_timeout_s: float = 60.0  # a slot whose cell is not reached after this goes on from where it is
+    max_ferry_m: float = MAX_FERRY_M  # refuse a ferry leg from home to the start cell longer than this
     origin: GeoOrigin | None = (
         None  # where cell (0, 0) is centred; None: the start cell at the vehicle's home
     )
@@ -75,6 +78,11 @@ class FlightSummary:
     route: list[list[int]]  # the cells the vehicle was in: L_u(1) .. L_u(tau + 1)
     schedule_supported: bool
     mode: str
+    slot_seconds: float = 0.0  # the slot clock's slot length
+    ferry_m: float = 0.0  # the ferry leg from the vehicle's home to the start cell, not charged in G
+    route_latlon: list[list[float]] = field(default_factory=list)  # the route's cell centres [lat, lon]
+    aoi_seconds: dict[str, dict[str, float]] = field(default_factory=dict)  # {node: {mean, peak}}
+    weighted_mean_aoi_s: float = 0.0  # G * slot_seconds / tau
     slots: list[SlotLog] = field(default_factory=list)
 
     def to_json(self) -> dict:
@@ -126,6 +134,9 @@ class Flight:
         self.schedule_supported = True
         self._position_msg = None
         self._origin: GeoOrigin | None = None
+        self.slot_s = 0.0  # set by _prepare
+        self.last_reached_s: float | None = None  # when the last slot's cell was reached, in the slot
+        self.ferry_m = 0.0
 
     # --- geometry -----------------------------------------------------------------------------
     @property
@@ -135,32 +146,60 @@ class Flight:
         return self._origin
 
     def _anchor_grid(self) -> None:
-        """Place the grid so that the start cell L_i is centred on the vehicle's home (its position now)."""
-        if self.options.origin is not None:
-            self._origin = self.options.origin
-            return
+        """Place the grid: at the scenario's geo origin, or with the start cell L_i centred on the
+        vehicle's home (its position now); measure the ferry from home to L_i."""
         self._wait_position(lambda enu, _: True, timeout_s=5.0)
         msg = self._position_msg
         home = GeoOrigin(msg.lat / 1e7, msg.lon / 1e7, (msg.alt - msg.relative_alt) / 1000.0)
-        self._origin = grid_origin(self.scenario, home)
+        start = self.scenario.start
+        if self.options.origin is not None:
+            self._origin = self.options.origin
+        else:
+            self._origin = grid_origin(self.scenario, home)
+            if self.scenario.geo is None:
+                self.log(
+                    f"-- Grid anchored: start cell {list(start)} at the vehicle's home "
+                    f"({home.lat_deg:.7f}, {home.lon_deg:.7f})"
+                )
+            else:
+                origin = self._origin
+                self.log(
+                    f"-- Grid anchored at the scenario's geo origin ({origin.lat_deg:.7f}, "
+                    f"{origin.lon_deg:.7f}), heading {origin.heading_deg:g} deg"
+                )
+        self.ferry_m = ferry_distance_m(
+            home.lat_deg, home.lon_deg, *cell_to_geodetic(start, self.scenario.cell_size_m, self.origin)
+        )
+        if self.ferry_m > self.options.arrival_radius_m:
+            check_ferry(self.ferry_m, self.options.max_ferry_m, start)
+            self.log(f"   the start cell {list(start)} is {self.ferry_m:.1f} m from home: a ferry leg first")
+
+    def _start_clock(self) -> None:
+        """The slot length: as given, or one cell at the vehicle's WPNAV_SPEED plus a settling margin."""
+        if self.options.slot_s is not None:
+            self.slot_s = self.options.slot_s
+            self.log(f"-- Slot clock: {self.slot_s:g} s a slot (--slot-seconds)")
+            return
+        speed_m_s, source = wpnav_speed_m_s(self.link)
+        self.slot_s = default_slot_seconds(self.scenario.cell_size_m, speed_m_s)
         self.log(
-            f"-- Grid anchored: start cell {list(self.scenario.start)} at the vehicle's home "
-            f"({home.lat_deg:.7f}, {home.lon_deg:.7f})"
+            f"-- Slot clock: {self.slot_s:g} s a slot: one {self.scenario.cell_size_m:g} m cell at "
+            f"WPNAV_SPEED {speed_m_s:g} m/s ({source}) plus the ramps and settling"
         )
 
     def _enu_of(self, msg) -> tuple[float, float, float]:
         if self._origin is None:  # before the grid is anchored positions are only relative
             return 0.0, 0.0, msg.relative_alt / 1000.0
-        east_m, north_m = geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, self._origin)
-        return east_m, north_m, msg.relative_alt / 1000.0
+        x_m, y_m = geodetic_to_grid_m(msg.lat / 1e7, msg.lon / 1e7, self._origin)
+        return x_m, y_m, msg.relative_alt / 1000.0  # along the grid's axes (east, north at heading 0)
 
     def _cell_of_enu(self, east_m: float, north_m: float) -> tuple[int, int]:
         c, g = self.scenario.cell_size_m, self.scenario.grid_size
         return (min(max(round(east_m / c), 0), g - 1), min(max(round(north_m / c), 0), g - 1))
 
     def _distance_to_cell_m(self, enu: tuple[float, float, float], cell: tuple[int, int]) -> float:
-        east_m, north_m = cell_to_enu(cell, self.scenario.cell_size_m)
-        return math.hypot(enu[0] - east_m, enu[1] - north_m)
+        x_m, y_m = cell_to_grid_m(cell, self.scenario.cell_size_m)
+        return math.hypot(enu[0] - x_m, enu[1] - y_m)
 
     def _wall_timeout_s(self, vehicle_s: float) -> float:
         return vehicle_s / self.options.speedup_hint + 5.0
@@ -209,6 +248,7 @@ class Flight:
         except (LinkError, CommandRefused) as exc:  # the vehicle's default rate still serves
             self.log(f"   note: position rate not set ({exc}); flying on the vehicle's default rate")
         self._anchor_grid()
+        self._start_clock()
 
     def _arm(self) -> None:
         self.log("-- GUIDED, arming")
@@ -279,7 +319,7 @@ class Flight:
 
     # --- guided -------------------------------------------------------------------------------
     def _fly_guided(self, predicted: float) -> FlightSummary:
-        model, opts = self.model, self.options
+        model = self.model
         state = model.initial_state()
         states, slots, late = [state], [], []
         self.policy.reset(model, self.seed)
@@ -291,6 +331,7 @@ class Flight:
                 total += cost
                 states.append(state)
                 continue
+            slot_start_ms = self.clock.last_ms  # the previous slot's end: the commands' time counts
             action = self.policy.act(state)
             move, node = model.decode_action(action)
             planned = model.cell_of(model.next_cell[model.cell_index(state.cell), move])
@@ -298,16 +339,13 @@ class Flight:
                 self._schedule(node, n)
             lat, lon = cell_to_geodetic(planned, self.scenario.cell_size_m, self.origin)
             self.link.reposition(lat, lon, self.scenario.height_m)
-            enu, reached = self._wait_position(
-                lambda enu, elapsed: (
-                    elapsed >= opts.slot_min_s
-                    and self._distance_to_cell_m(enu, planned) <= opts.arrival_radius_m
-                ),
-                timeout_s=opts.slot_timeout_s,
-            )
+            enu, reached, on_time = self._fly_slot(planned, slot_start_ms)
             flown = self._cell_of_enu(enu[0], enu[1]) if enu is not None else state.cell
             if not reached:
                 self._late(n, enu, planned, flown)
+            elif not on_time:
+                self._overran(n, planned)
+            if not on_time:
                 late.append(n)
             flown_move = self._flown_move(state, flown, n)
             next_state, cost = self._twin_step(state, flown_move, node, n)
@@ -320,7 +358,7 @@ class Flight:
                     planned_cell=planned,
                     flown_cell=flown,
                     cost=cost,
-                    late=not reached,
+                    late=not on_time,
                     mission_time_s=self.clock.seconds,
                 )
             )
@@ -333,11 +371,63 @@ class Flight:
                     mission_time_s=self.clock.seconds,
                     vehicle_enu_m=enu,
                     vehicle_battery_pct=self._battery_pct(),
+                    slot_s=self.slot_s,
                 )
             self._progress(state, action, flown, total)
             state = next_state
             states.append(state)
         return self._summary(states, slots, late, predicted)
+
+    def _fly_slot(self, planned: tuple[int, int], slot_start_ms: int):
+        """Wait for the slot's end: the vehicle at `planned` and the slot time, counted from
+        `slot_start_ms` on the vehicle's clock, up. (last position, reached the cell, on time:
+        reached within the slot time)."""
+        opts = self.options
+        reached_at: list[float] = []
+        overran = False
+
+        def done(enu, _) -> bool:
+            nonlocal overran
+            elapsed_s = (self._position_msg.time_boot_ms - slot_start_ms) / 1000.0
+            if not reached_at and self._distance_to_cell_m(enu, planned) <= opts.arrival_radius_m:
+                reached_at.append(elapsed_s)
+            # late: seen away from the cell once the slot time is up (positions come as sampled)
+            overran = overran or (not reached_at and elapsed_s >= self.slot_s)
+            return bool(reached_at) and elapsed_s >= self.slot_s
+
+        enu, ended = self._wait_position(done, timeout_s=max(opts.slot_timeout_s, self.slot_s))
+        self.last_reached_s = reached_at[0] if reached_at else None
+        return enu, ended, ended and not overran
+
+    def _overran(self, slot: int, planned: tuple[int, int]) -> None:
+        self.log(f"   slot {slot}: late: cell {list(planned)} reached after the {self.slot_s:g} s slot time")
+        self._event(f"slot {slot}: late, cell {list(planned)} reached after the slot time", level="WARN")
+
+    def _ferry(self) -> None:
+        """Fly from home to the start cell before slot 1 (not charged in G)."""
+        if self.ferry_m <= self.options.arrival_radius_m:
+            return
+        start = self.scenario.start
+        self.log(f"-- Ferry: {self.ferry_m:.1f} m to the start cell {list(start)}")
+        lat, lon = cell_to_geodetic(start, self.scenario.cell_size_m, self.origin)
+        self.link.reposition(lat, lon, self.scenario.height_m)
+        timeout_s = self._ferry_timeout_s()
+        _, reached = self._wait_position(
+            lambda enu, _: self._distance_to_cell_m(enu, start) <= self.options.arrival_radius_m,
+            timeout_s=timeout_s,
+        )
+        if not reached:
+            raise FlightError(
+                f"ferry: the vehicle did not reach the start cell {list(start)} in {timeout_s:.0f} s"
+            )
+        self._event(f"ferried {self.ferry_m:.1f} m to the start cell {list(start)}")
+
+    def _ferry_timeout_s(self) -> float:
+        # the slot clock's legs take slot_s per cell: the ferry is allowed as long, and twice
+        return (
+            2.0 * self.slot_s * max(1.0, self.ferry_m / self.scenario.cell_size_m)
+            + self.options.slot_timeout_s
+        )
 
     def _late(self, slot: int, enu, planned: tuple[int, int], flown: tuple[int, int]) -> None:
         telemetry = self.link.telemetry()
@@ -385,6 +475,11 @@ class Flight:
         self._armed_then(self._start_auto, "AUTO")
         state, states, slots, late, total = model.initial_state(), [model.initial_state()], [], [], 0.0
         with self.link.inbox(("MISSION_ITEM_REACHED", "MISSION_CURRENT", "GLOBAL_POSITION_INT")) as box:
+            if self.ferry_m > self.options.arrival_radius_m:  # AUTO ferries to slot 1's waypoint, L_i
+                self.log(f"-- Ferry: {self.ferry_m:.1f} m to the start cell {list(route[0])}")
+                _, ferried = self._follow_reached(box, slot_to_seq[1], route[0], self._ferry_timeout_s())
+                if not ferried:
+                    raise FlightError(f"ferry: the vehicle did not reach the start cell {list(route[0])}")
             for n in range(1, arrival + 1):
                 target_seq = slot_to_seq.get(n + 1)
                 enu, reached = self._follow_reached(box, target_seq, route[n])
@@ -439,14 +534,17 @@ class Flight:
                 )
             raise FlightError("AUTO: the vehicle did not take off within 30 s")
 
-    def _follow_reached(self, box, target_seq: int | None, cell: tuple[int, int]):
+    def _follow_reached(
+        self, box, target_seq: int | None, cell: tuple[int, int], timeout_s: float | None = None
+    ):
         """Wait until the slot's next waypoint is reached (or, for the last slot, the vehicle is at it).
 
         Reached means MISSION_ITEM_REACHED for it or a later item, or MISSION_CURRENT past it.
         """
         opts = self.options
+        timeout_s = opts.slot_timeout_s if timeout_s is None else timeout_s
         start_ms = None
-        wall_deadline = time.monotonic() + self._wall_timeout_s(opts.slot_timeout_s)
+        wall_deadline = time.monotonic() + self._wall_timeout_s(timeout_s)
         enu = None if self._position_msg is None else self._enu_of(self._position_msg)
         while time.monotonic() < wall_deadline:
             msg = box.get(0.5)
@@ -460,7 +558,7 @@ class Flight:
                 at_cell = self._distance_to_cell_m(enu, cell) <= opts.arrival_radius_m
                 if target_seq is None and at_cell:
                     return enu, True
-                if (msg.time_boot_ms - start_ms) / 1000.0 > opts.slot_timeout_s:
+                if (msg.time_boot_ms - start_ms) / 1000.0 > timeout_s:
                     return enu, False
             elif target_seq is not None and (
                 msg.seq > target_seq or (msg.seq == target_seq and msg.get_type() == "MISSION_ITEM_REACHED")
@@ -470,7 +568,7 @@ class Flight:
                     enu = self._enu_of(self._position_msg)
                 # the reached report can precede the next position message: the waypoint is the cell
                 if enu is None or self._distance_to_cell_m(enu, cell) > self.scenario.cell_size_m / 2:
-                    enu = (*cell_to_enu(cell, self.scenario.cell_size_m), self.scenario.height_m)
+                    enu = (*cell_to_grid_m(cell, self.scenario.cell_size_m), self.scenario.height_m)
                 return enu, True
         if enu is None:
             raise LinkError(f"no position from the vehicle at {self.link.url}")
@@ -481,7 +579,11 @@ class Flight:
         sum_aoi = self.model.sum_aoi_of_states(states)
         if self.recorder is not None:
             enu = None if self._position_msg is None else self._enu_of(self._position_msg)
-            self.recorder.log_final(states[-1], sum_aoi, mission_time_s=self.clock.seconds, vehicle_enu_m=enu)
+            self.recorder.log_final(
+                states[-1], sum_aoi, mission_time_s=self.clock.seconds, vehicle_enu_m=enu, slot_s=self.slot_s
+            )
+        weights = [node.weight for node in self.scenario.nodes]
+        per_node, weighted_s = aoi_seconds(states, weights, self.model.tau, self.slot_s)
         return FlightSummary(
             sum_aoi=sum_aoi,
             predicted_sum_aoi=predicted,
@@ -490,6 +592,11 @@ class Flight:
             route=[list(s.cell) for s in states],
             mode=self.options.mode,
             schedule_supported=self.schedule_supported,
+            slot_seconds=self.slot_s,
+            ferry_m=self.ferry_m,
+            route_latlon=route_latlon(self.scenario, [s.cell for s in states], self.origin),
+            aoi_seconds={str(m): asdict(a) for m, a in per_node.items()},
+            weighted_mean_aoi_s=weighted_s,
             slots=slots,
         )
 
@@ -511,6 +618,7 @@ class Flight:
             else:
                 self._take_off()
                 airborne = True
+                self._ferry()
                 summary = self._fly_guided(predicted)
             if self.options.mode == "guided":
                 self._land()

@@ -17,10 +17,11 @@ Entity paths (stable):
 | `world/start`, `world/final` | L_i and L_f, `Boxes3D` | static |
 | `scenario`, `policy` | the scenario YAML, the policy and checkpoint, `TextDocument` | static |
 | `world/uav` | the twin's cell centre at height h, `Points3D` | per slot |
-| `world/vehicle` | the vehicle's reported ENU position, `Points3D` | per slot, flights |
+| `world/vehicle` | the vehicle's reported position along the grid's axes, `Points3D` | per slot, flights |
 | `world/trajectory` | the UAV's cells so far, `LineStrips3D` | per slot |
 | `world/schedule` | link UAV to the node scheduled in the slot, `LineStrips3D` | per slot |
 | `aoi/node_<m>`, `battery/node_<m>` | A_m(n) and e_m(n) in quanta, `Scalars` | per slot |
+| `aoi_s/node_<m>` | A_m(n) * slot length: the AoI in seconds (slot clock), `Scalars` | per slot, flights |
 | `uav/slack` | t_u(n), slots to spare, `Scalars` | per slot |
 | `vehicle/battery_pct` | the vehicle's reported battery, `Scalars` | per slot, flights |
 | `cost/slot`, `cost/sum_aoi` | c(n) and G up to slot n, `Scalars` | per slot |
@@ -305,10 +306,12 @@ class Recorder:
             self.rec.log("world/schedule", rr.Clear(recursive=False))
         self._linked = bool(node)
 
-    def _log_nodes_state(self, state: State) -> None:
+    def _log_nodes_state(self, state: State, slot_s: float | None = None) -> None:
         for k, (aoi, battery) in enumerate(zip(state.aoi, state.battery), start=1):
             self._scalar(f"aoi/node_{k}", aoi)
             self._scalar(f"battery/node_{k}", battery)
+            if slot_s is not None:  # a flight's slot clock: the AoI in seconds
+                self._scalar(f"aoi_s/node_{k}", aoi * slot_s)
 
     def log_slot(
         self,
@@ -320,9 +323,11 @@ class Recorder:
         mission_time_s: float | None = None,
         vehicle_enu_m: tuple[float, float, float] | None = None,
         vehicle_battery_pct: float | None = None,
+        slot_s: float | None = None,
     ) -> None:
         """One slot: `state` = s(n) at the beginning of slot n, `action` taken in it, `cost` = c(n),
-        `sum_aoi` = G up to and including slot n. A scheduled update is also logged as an event."""
+        `sum_aoi` = G up to and including slot n. A scheduled update is also logged as an event.
+        With a flight's `slot_s`, the AoI in seconds too (`aoi_s/node_<m>`)."""
         self._slot, self._mission_time_s = state.slot, mission_time_s
         self._set_slot_time(state.slot, mission_time_s)
         if self.model.arrived(state) and not self._arrived:
@@ -334,7 +339,7 @@ class Recorder:
         self._log_position(state.cell, vehicle_enu_m)
         _, node = self.model.decode_action(action)
         self._log_schedule(state, node)
-        self._log_nodes_state(state)
+        self._log_nodes_state(state, slot_s)
         self._scalar("uav/slack", self.model.slack(state))
         if vehicle_battery_pct is not None:
             self._style_once("vehicle")
@@ -349,6 +354,7 @@ class Recorder:
         *,
         mission_time_s: float | None = None,
         vehicle_enu_m: tuple[float, float, float] | None = None,
+        slot_s: float | None = None,
     ) -> None:
         """The state after the last slot (s(tau + 1), the UAV at L_f) and the episode's G."""
         self._slot, self._mission_time_s = state.slot, mission_time_s
@@ -357,7 +363,7 @@ class Recorder:
         if self._linked:
             self.rec.log("world/schedule", rr.Clear(recursive=False))
             self._linked = False
-        self._log_nodes_state(state)
+        self._log_nodes_state(state, slot_s)
         self._scalar("cost/sum_aoi", sum_aoi)
         self.rec.log(
             "events",
