@@ -166,10 +166,14 @@ def cmd_sitl(args) -> int:
 
     if args.scenario:
         scenario = load_scenario(args.scenario)
+        where = (
+            f"with the start cell {list(scenario.start)} at this vehicle's home"
+            if scenario.geo is None
+            else f"at its geo origin ({scenario.geo.origin[0]:.7f}, {scenario.geo.origin[1]:.7f})"
+        )
         print(
             f"scenario {scenario.name}: a planner anchors its {scenario.grid_size} x "
-            f"{scenario.grid_size} grid of {scenario.cell_size_m:g} m cells with the start cell "
-            f"{list(scenario.start)} at this vehicle's home"
+            f"{scenario.grid_size} grid of {scenario.cell_size_m:g} m cells {where}"
         )
     run_vehicle(
         args.listen, args.speedup, prearm_failure=args.prearm_failure, schedule_supported=not args.no_schedule

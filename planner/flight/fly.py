@@ -511,6 +511,7 @@ class Flight:
                         mission_time_s=self.clock.seconds,
                         vehicle_enu_m=enu,
                         vehicle_battery_pct=self._battery_pct(),
+                        slot_s=self.slot_s,  # nominal: AUTO flies the waypoints back to back
                     )
                 self._progress(state, plan[n - 1], flown, total)
                 state = next_state
