@@ -5,6 +5,8 @@ import math
 import pymap3d
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from twin.scenario import Geo, ScenarioError, load_scenario
 
@@ -138,3 +140,29 @@ def test_the_cli_reports_a_bad_geo_block_in_one_line_and_exits_2(tmp_path):
     assert result.stderr.strip().splitlines() == [
         f"planner: error: {path}: field 'geo.origin[0]': expected a latitude in [-90, 90] degrees, got -135.0"
     ]
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    heading_deg=st.floats(-360, 360),
+    cell=st.tuples(st.integers(0, 10), st.integers(0, 10)),
+    offset=st.tuples(st.floats(-0.45, 0.45), st.floats(-0.45, 0.45)),
+)
+def test_the_scenarios_snap_and_the_ground_sides_cells_agree_at_any_heading(heading_deg, cell, offset):
+    """A position inside a cell snaps to it in the twin, and mission.geo puts it in the same cell."""
+    from mission.geo import GeoOrigin, geodetic_to_cell
+    from twin.geodesy import grid_to_enu
+    from twin.scenario import scenario_from_dict
+
+    x_m, y_m = (100 * (cell[0] + offset[0]), 100 * (cell[1] + offset[1]))
+    east_m, north_m = grid_to_enu(x_m, y_m, heading_deg)
+    lat, lon, _ = pymap3d.enu2geodetic(east_m, north_m, 0.0, *ORIGIN, 0.0)
+    data = scenario(
+        geo={"origin": list(ORIGIN), "altitude_m": 0.0, "heading_deg": heading_deg},
+        nodes=[{"position": [float(lat), float(lon)], "battery_quanta": 5}],
+    )
+    node = scenario_from_dict(data).nodes[0]
+    assert node.cell == cell
+    assert node.snap_m == pytest.approx(100 * math.hypot(*offset), abs=1e-3)
+    origin = GeoOrigin(*ORIGIN, 0.0, heading_deg)
+    assert geodetic_to_cell(float(lat), float(lon), 100.0, origin, 11) == cell
