@@ -116,6 +116,7 @@ def test_with_slot_seconds_idle_and_move_slots_last_the_same_mission_time(tmp_pa
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert f"-- Slot clock: {SLOT_S:g} s a slot (--slot-seconds)" in result.stderr
+    assert summary["ferry_m"] == 0.0 and "Ferry" not in result.stderr  # no geo: it takes off at L_i
     route = [tuple(c) for c in summary["route"]]
     times = slot_times(rrd)
     # slot n's end is logged with s(n); slot n is idle when L_u(n + 1) == L_u(n)

@@ -79,7 +79,7 @@ class FlightSummary:
     schedule_supported: bool
     mode: str
     slot_seconds: float = 0.0  # the slot clock's slot length
-    ferry_m: float = 0.0  # the ferry leg from the vehicle's home to the start cell, not charged in G
+    ferry_m: float = 0.0  # the ferry leg flown from home to the start cell (0: none), not charged in G
     route_latlon: list[list[float]] = field(default_factory=list)  # the route's cell centres [lat, lon]
     aoi_seconds: dict[str, dict[str, float]] = field(default_factory=dict)  # {node: {mean, peak}}
     weighted_mean_aoi_s: float = 0.0  # G * slot_seconds / tau
@@ -173,6 +173,8 @@ class Flight:
         if self.ferry_m > self.options.arrival_radius_m:
             check_ferry(self.ferry_m, self.options.max_ferry_m, start)
             self.log(f"   the start cell {list(start)} is {self.ferry_m:.1f} m from home: a ferry leg first")
+        else:  # the vehicle takes off at the start cell: no ferry leg
+            self.ferry_m = 0.0
 
     def _start_clock(self) -> None:
         """The slot length: as given, or one cell at the vehicle's WPNAV_SPEED plus a settling margin."""
@@ -405,7 +407,7 @@ class Flight:
 
     def _ferry(self) -> None:
         """Fly from home to the start cell before slot 1 (not charged in G)."""
-        if self.ferry_m <= self.options.arrival_radius_m:
+        if not self.ferry_m:
             return
         start = self.scenario.start
         self.log(f"-- Ferry: {self.ferry_m:.1f} m to the start cell {list(start)}")
@@ -475,7 +477,7 @@ class Flight:
         self._armed_then(self._start_auto, "AUTO")
         state, states, slots, late, total = model.initial_state(), [model.initial_state()], [], [], 0.0
         with self.link.inbox(("MISSION_ITEM_REACHED", "MISSION_CURRENT", "GLOBAL_POSITION_INT")) as box:
-            if self.ferry_m > self.options.arrival_radius_m:  # AUTO ferries to slot 1's waypoint, L_i
+            if self.ferry_m:  # AUTO ferries to slot 1's waypoint, L_i
                 self.log(f"-- Ferry: {self.ferry_m:.1f} m to the start cell {list(route[0])}")
                 _, ferried = self._follow_reached(box, slot_to_seq[1], route[0], self._ferry_timeout_s())
                 if not ferried:
