@@ -135,7 +135,6 @@ class Flight:
         self._position_msg = None
         self._origin: GeoOrigin | None = None
         self.slot_s = 0.0  # set by _prepare
-        self.last_reached_s: float | None = None  # when the last slot's cell was reached, in the slot
         self.ferry_m = 0.0
 
     # --- geometry -----------------------------------------------------------------------------
@@ -181,13 +180,17 @@ class Flight:
         if self.options.slot_s is not None:
             self.slot_s = self.options.slot_s
             self.log(f"-- Slot clock: {self.slot_s:g} s a slot (--slot-seconds)")
-            return
-        speed_m_s, source = wpnav_speed_m_s(self.link)
-        self.slot_s = default_slot_seconds(self.scenario.cell_size_m, speed_m_s)
-        self.log(
-            f"-- Slot clock: {self.slot_s:g} s a slot: one {self.scenario.cell_size_m:g} m cell at "
-            f"WPNAV_SPEED {speed_m_s:g} m/s ({source}) plus the ramps and settling"
-        )
+        else:
+            speed_m_s, source = wpnav_speed_m_s(self.link)
+            self.slot_s = default_slot_seconds(self.scenario.cell_size_m, speed_m_s)
+            self.log(
+                f"-- Slot clock: {self.slot_s:g} s a slot: one {self.scenario.cell_size_m:g} m cell at "
+                f"WPNAV_SPEED {speed_m_s:g} m/s ({source}) plus the ramps and settling"
+            )
+        if self.options.mode == "mission":
+            self.log(
+                "   note: in mission mode AUTO flies the waypoints back to back: the slot length is nominal"
+            )
 
     def _enu_of(self, msg) -> tuple[float, float, float]:
         if self._origin is None:  # before the grid is anchored positions are only relative
@@ -398,7 +401,6 @@ class Flight:
             return bool(reached_at) and elapsed_s >= self.slot_s
 
         enu, ended = self._wait_position(done, timeout_s=max(opts.slot_timeout_s, self.slot_s))
-        self.last_reached_s = reached_at[0] if reached_at else None
         return enu, ended, ended and not overran
 
     def _overran(self, slot: int, planned: tuple[int, int]) -> None:
