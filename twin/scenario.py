@@ -93,10 +93,10 @@ class Scenario:
         body = self._model_dict()
         if self.geo is not None:
             body["geo"] = self.geo.to_dict()
-        for node, node_body in zip(self.nodes, body["nodes"]):
+        for k, node in enumerate(self.nodes):
             if node.position is not None:  # as the file gave it; loading snaps it to the same cell
-                node_body.pop("cell")
-                node_body["position"] = list(node.position)
+                rest = {key: v for key, v in body["nodes"][k].items() if key != "cell"}
+                body["nodes"][k] = {"position": list(node.position), **rest}
         return body
 
     def _model_dict(self) -> dict[str, Any]:
