@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
-from mission.geo import GeoOrigin, cell_to_geodetic, enu_to_geodetic
+from mission.geo import GeoOrigin, cell_to_geodetic, grid_m_to_geodetic
 from planner.recording.recorder import (
     TRAJECTORY_RADIUS_CELLS,
     Recorder,
@@ -439,7 +439,7 @@ def degrees(points) -> list[float]:
 
 def test_flight_map_holds_the_grid_nodes_route_and_reported_track(paper2, tmp_path):
     model, actions, states, costs = paper2
-    origin = GeoOrigin(47.397742, 8.545594, 488.0)
+    origin = GeoOrigin(47.397742, 8.545594, 488.0, heading_deg=30.0)  # a turned grid too
     path = tmp_path / "geo.rrd"
     reported = [(100.0 * s.cell[0] + 1.5, 100.0 * s.cell[1] - 0.5, 99.0) for s in states[:3]]
     with Recorder(model, path=path, kind="flight") as recorder:
@@ -457,7 +457,7 @@ def test_flight_map_holds_the_grid_nodes_route_and_reported_track(paper2, tmp_pa
     assert len(static_value(path, "geo/grid", "GeoLineStrings:line_strings")) == 24
     slot, track = rows(path, "geo/track", "GeoLineStrings:line_strings")[-1]
     assert slot == 3
-    flown = [enu_to_geodetic(e, n, origin) for e, n, _ in reported]
+    flown = [grid_m_to_geodetic(x, y, origin) for x, y, _ in reported]
     assert degrees(track[0]) == pytest.approx(degrees(flown), abs=1e-9)
     first_slot, first = rows(path, "geo/vehicle", "GeoPoints:positions")[0]
     assert first_slot == 1 and degrees(first) == pytest.approx(degrees(flown[:1]), abs=1e-9)

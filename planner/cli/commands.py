@@ -166,10 +166,14 @@ def cmd_sitl(args) -> int:
 
     if args.scenario:
         scenario = load_scenario(args.scenario)
+        where = (
+            f"with the start cell {list(scenario.start)} at this vehicle's home"
+            if scenario.geo is None
+            else f"at its geo origin ({scenario.geo.origin[0]:.7f}, {scenario.geo.origin[1]:.7f})"
+        )
         print(
             f"scenario {scenario.name}: a planner anchors its {scenario.grid_size} x "
-            f"{scenario.grid_size} grid of {scenario.cell_size_m:g} m cells with the start cell "
-            f"{list(scenario.start)} at this vehicle's home"
+            f"{scenario.grid_size} grid of {scenario.cell_size_m:g} m cells {where}"
         )
     run_vehicle(
         args.listen, args.speedup, prearm_failure=args.prearm_failure, schedule_supported=not args.no_schedule
@@ -185,6 +189,12 @@ def cmd_fly(args) -> int:
 
     if not args.twin:
         raise UsageError("ground-node state (AoI, batteries) comes only from the twin for now: add --twin")
+    from planner.flight.plan import snapped_nodes
+
+    if args.slot_seconds is not None and args.slot_seconds <= 0:
+        raise UsageError(f"--slot-seconds: expected a number > 0, got {args.slot_seconds:g}")
+    if args.max_ferry_m < 0:
+        raise UsageError(f"--max-ferry-m: expected a distance >= 0, got {args.max_ferry_m:g}")
     model = Model(load_scenario(args.scenario))
     policy = make_cli_policy(args.policy or default_fly_policy(model), model)
     log = (
@@ -192,6 +202,8 @@ def cmd_fly(args) -> int:
         if args.json
         else (lambda line: print(line, flush=True))
     )
+    for line in snapped_nodes(model.scenario):
+        log(f"-- {line}")
     with ExitStack() as stack:
         url = args.connect
         if url is None:
@@ -210,16 +222,26 @@ def cmd_fly(args) -> int:
             recorder = stack.enter_context(
                 Recorder(model, path=args.rrd, spawn=args.spawn, kind="flight", policy=policy.name)
             )
-        options = FlightOptions(mode=args.mode, speedup_hint=args.speedup)
+        options = FlightOptions(
+            mode=args.mode, speedup_hint=args.speedup, slot_s=args.slot_seconds, max_ferry_m=args.max_ferry_m
+        )
         summary = fly(model, policy, link, options, seed=args.seed, recorder=recorder, log=log)
     if args.json:
         _print_json({"policy": policy.name, **summary.to_json()})
         return 0
     late = ", ".join(map(str, summary.late_slots)) or "none"
+    ferry = f"; ferry {summary.ferry_m:.1f} m" if summary.ferry_m else ""
     print(
         f"flown G = {_fmt(summary.sum_aoi)} (the twin predicted {_fmt(summary.predicted_sum_aoi)} "
         f"for policy {policy.name}); late slots: {late}; mission time "
-        f"{summary.mission_seconds:.1f} s"
+        f"{summary.mission_seconds:.1f} s{ferry}"
+    )
+    ages = ", ".join(
+        f"node {m} mean {a['mean']:.1f} s, peak {a['peak']:.1f} s" for m, a in summary.aoi_seconds.items()
+    )
+    print(
+        f"AoI in seconds ({summary.slot_seconds:g} s slots): weighted mean "
+        f"{summary.weighted_mean_aoi_s:.1f} s; {ages}"
     )
     return 0
 
@@ -252,17 +274,26 @@ def default_fly_policy(model: Model) -> str:
 
 
 def cmd_plan(args) -> int:
-    from mission.wpl import write_wpl
-    from planner.flight.plan import grid_origin, plan_mission
+    from pathlib import Path
+
+    from planner.flight.plan import PLAN_FORMATS, grid_origin, plan_mission, snapped_nodes, write_planned
     from planner.policies.base import run_episode
 
+    if Path(args.out).suffix.lower() not in PLAN_FORMATS:
+        raise UsageError(
+            f"--out {args.out}: expected a file ending in {', '.join(PLAN_FORMATS)} (the format follows it)"
+        )
     model = Model(load_scenario(args.scenario))
+    for line in snapped_nodes(model.scenario):
+        print(line)
     policy = make_cli_policy(args.policy, model)
     sum_aoi, actions = run_episode(model, policy, seed=args.seed)
-    mission = plan_mission(model, actions, grid_origin(model.scenario, args.home))
-    write_wpl(args.out, mission.items)
+    origin = grid_origin(model.scenario, args.home)
+    mission = plan_mission(model, actions, origin)
+    kind = write_planned(args.out, model, mission, origin)
+    suffix = "" if kind == "QGC WPL 110" else f" ({kind})"
     print(
         f"{args.out}: {len(mission.items)} mission items, {mission.slots} slots, policy "
-        f"{policy.name}, planned G = {_fmt(sum_aoi)}"
+        f"{policy.name}, planned G = {_fmt(sum_aoi)}{suffix}"
     )
     return 0

@@ -5,7 +5,8 @@ way round: one `log_*` method per kind of thing shown, styling logged once as st
 default blueprint of each kind of recording (`KINDS`) built in one place (`blueprint`). Each
 recorder owns its own `rr.RecordingStream`, so several recordings can coexist in one process.
 
-Positions are metres in the local ENU frame: cell (i, j) has its centre at (c*i, c*j), the UAV
+Positions are metres along the grid's axes (east and north unless a scenario's `geo` block turns
+the grid; mission/geo.py): cell (i, j) has its centre at (c*i, c*j), the UAV
 flies at z = h and the nodes sit at z = 0 (docs/model.md, Geometry). Line and marker sizes are
 fractions of the cell size c, so a map reads the same at any grid scale. Once a flight knows where
 its grid lies (`log_map`), the `geo/` entities hold the same map as latitude and longitude.
@@ -19,13 +20,14 @@ Entity paths (stable):
 | `world/start`, `world/final` | L_i and L_f, `Boxes3D` | static |
 | `scenario`, `policy` | the scenario YAML, the policy and checkpoint, `TextDocument` | static |
 | `world/uav` | the twin's cell centre at height h, `Points3D` | per slot |
-| `world/vehicle` | the vehicle's reported ENU position, `Points3D` | per slot, flights |
+| `world/vehicle` | the vehicle's reported position along the grid's axes, `Points3D` | per slot, flights |
 | `world/trajectory` | the UAV's cells so far, `LineStrips3D` | per slot |
 | `world/schedule` | link UAV to the node scheduled in the slot, `LineStrips3D` | per slot |
 | `world/updates` | every scheduled update so far, a link from where it was sent, `LineStrips3D` | per slot |
 | `geo/grid`, `geo/nodes`, `geo/route` | cells, nodes, planned route, lat/lon | static, flights |
 | `geo/vehicle`, `geo/track` | the vehicle's reported position, its track, lat/lon | per slot, flights |
 | `aoi/node_<m>`, `battery/node_<m>` | A_m(n) and e_m(n) in quanta, `Scalars` | per slot |
+| `aoi_s/node_<m>` | A_m(n) * slot length: the AoI in seconds (slot clock), `Scalars` | per slot, flights |
 | `uav/slack` | t_u(n), slots to spare, `Scalars` | per slot |
 | `vehicle/battery_pct` | the vehicle's reported battery, `Scalars` | per slot, flights |
 | `cost/slot`, `cost/sum_aoi` | c(n) and G up to slot n, `Scalars` | per slot |
@@ -49,7 +51,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 import yaml
 
-from mission.geo import GeoOrigin, enu_to_geodetic
+from mission.geo import GeoOrigin, grid_m_to_geodetic
 from twin.model import Model, State
 from twin.scenario import Scenario
 
@@ -111,7 +113,7 @@ def node_color(node: int) -> tuple[int, int, int]:
 
 
 def map_view(scenario: Scenario) -> rrb.Spatial3DView:
-    """The grid seen from above, slightly from the south (north up, east right), framing all cells."""
+    """The grid seen from above, slightly from its -y side (+y up, +x right), framing all cells."""
     c, g = scenario.cell_size_m, scenario.grid_size
     centre_m = c * (g - 1) / 2
     span_m = c * g
@@ -128,10 +130,15 @@ def map_view(scenario: Scenario) -> rrb.Spatial3DView:
     )
 
 
-def geo_map_zoom(scenario: Scenario, lat_deg: float = 45.0, panel_px: float = 360.0) -> float:
+def geo_map_zoom(scenario: Scenario, panel_px: float = 360.0) -> float:
     """The OpenStreetMap zoom level at which the grid spans about `panel_px` points of a map view."""
+    geo = scenario.geo
+    lat_deg = geo.origin[0] if geo is not None else 45.0  # no geo block: the vehicle's home decides
+    turn = math.radians(geo.heading_deg if geo is not None else 0.0)
+    extent = abs(math.cos(turn)) + abs(math.sin(turn))  # a turned square's bounding box, in sides
     metres_per_px_at_zoom_0 = 156543.03392 * math.cos(math.radians(lat_deg))
-    return math.log2(metres_per_px_at_zoom_0 * panel_px / (1.3 * scenario.cell_size_m * scenario.grid_size))
+    span_m = 1.3 * extent * scenario.cell_size_m * scenario.grid_size
+    return math.log2(metres_per_px_at_zoom_0 * panel_px / span_m)
 
 
 def _series(origin: str, name: str, contents: list[str] | None = None) -> rrb.TimeSeriesView:
@@ -183,7 +190,14 @@ def _layout(kind: str, scenario: Scenario) -> rrb.Container:
         rrb.Vertical(
             rrb.MapView(origin="geo", name="geographic map", zoom=geo_map_zoom(scenario)),
             aoi,
-            rrb.Tabs(battery, cost, slack, _series("vehicle", "vehicle"), *_documents()),
+            rrb.Tabs(
+                battery,
+                _series("aoi_s", "AoI (s)"),
+                cost,
+                slack,
+                _series("vehicle", "vehicle"),
+                *_documents(),
+            ),
         ),
         column_shares=[3, 2],
     )
@@ -304,7 +318,7 @@ class Recorder:
 
     # --- static ---------------------------------------------------------------------------------
     def _log_static(self, policy: str, checkpoint: str | None) -> None:
-        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # ENU: x east, y north
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the grid's x, y; z up
         self._log_grid()
         self._log_nodes()
         self._log_cells()
@@ -312,7 +326,7 @@ class Recorder:
         self._log_styles()
 
     def _grid_strips_m(self) -> list[list[tuple[float, float]]]:
-        """The cell boundaries as (east_m, north_m) segments: half a cell off the centres."""
+        """The cell boundaries as (x_m, y_m) segments along the grid's axes: half a cell off the centres."""
         g, c = self.model.grid_size, self._cell_m
         lo, hi = -c / 2, c * (g - 0.5)
         edges = [c * (k - 0.5) for k in range(g + 1)]
@@ -421,14 +435,15 @@ class Recorder:
 
     # --- the map --------------------------------------------------------------------------------
     def log_map(self, origin: GeoOrigin, actions: list[int]) -> None:
-        """Place the grid on the Earth: cell (0, 0) centred on `origin`. Logs the cells, the nodes
+        """Place the grid on the Earth: cell (0, 0) centred on `origin`, its +y axis at the origin's
+        heading. Logs the cells, the nodes
         and the route that `actions` plan (L_u(1) up to the arrival at L_f) as latitude and
         longitude; from then on every reported vehicle position also extends `geo/track`."""
         self._origin = origin
         c = self._cell_m
 
-        def lat_lon(east_m: float, north_m: float) -> tuple[float, float]:
-            return enu_to_geodetic(east_m, north_m, origin)
+        def lat_lon(x_m: float, y_m: float) -> tuple[float, float]:
+            return grid_m_to_geodetic(x_m, y_m, origin)
 
         grid = [[lat_lon(*p) for p in strip] for strip in self._grid_strips_m()]
         self.rec.log(
@@ -475,7 +490,7 @@ class Recorder:
             self._style_once("vehicle")
             self.rec.log("world/vehicle", rr.Points3D([vehicle_enu_m]))
             if self._origin is not None:
-                self._track.append(enu_to_geodetic(vehicle_enu_m[0], vehicle_enu_m[1], self._origin))
+                self._track.append(grid_m_to_geodetic(vehicle_enu_m[0], vehicle_enu_m[1], self._origin))
                 self.rec.log("geo/vehicle", rr.GeoPoints(lat_lon=[self._track[-1]]))
                 self.rec.log("geo/track", rr.GeoLineStrings(lat_lon=[self._track]))
 
@@ -498,10 +513,12 @@ class Recorder:
             self.rec.log("world/schedule", rr.Clear(recursive=False))
         self._linked = bool(node)
 
-    def _log_nodes_state(self, state: State) -> None:
+    def _log_nodes_state(self, state: State, slot_s: float | None = None) -> None:
         for k, (aoi, battery) in enumerate(zip(state.aoi, state.battery), start=1):
             self._scalar(f"aoi/node_{k}", aoi)
             self._scalar(f"battery/node_{k}", battery)
+            if slot_s is not None:  # a flight's slot clock: the AoI in seconds
+                self._scalar(f"aoi_s/node_{k}", aoi * slot_s)
 
     def log_slot(
         self,
@@ -513,9 +530,11 @@ class Recorder:
         mission_time_s: float | None = None,
         vehicle_enu_m: tuple[float, float, float] | None = None,
         vehicle_battery_pct: float | None = None,
+        slot_s: float | None = None,
     ) -> None:
         """One slot: `state` = s(n) at the beginning of slot n, `action` taken in it, `cost` = c(n),
-        `sum_aoi` = G up to and including slot n. A scheduled update is also logged as an event."""
+        `sum_aoi` = G up to and including slot n. A scheduled update is also logged as an event.
+        With a flight's `slot_s`, the AoI in seconds too (`aoi_s/node_<m>`)."""
         self._slot, self._mission_time_s = state.slot, mission_time_s
         self._set_slot_time(state.slot, mission_time_s)
         if self.model.arrived(state) and not self._arrived:
@@ -527,7 +546,7 @@ class Recorder:
         self._log_position(state.cell, vehicle_enu_m)
         _, node = self.model.decode_action(action)
         self._log_schedule(state, node)
-        self._log_nodes_state(state)
+        self._log_nodes_state(state, slot_s)
         self._scalar("uav/slack", self.model.slack(state))
         if vehicle_battery_pct is not None:
             self._style_once("vehicle")
@@ -542,6 +561,7 @@ class Recorder:
         *,
         mission_time_s: float | None = None,
         vehicle_enu_m: tuple[float, float, float] | None = None,
+        slot_s: float | None = None,
     ) -> None:
         """The state after the last slot (s(tau + 1), the UAV at L_f) and the episode's G."""
         self._slot, self._mission_time_s = state.slot, mission_time_s
@@ -550,7 +570,7 @@ class Recorder:
         if self._linked:
             self.rec.log("world/schedule", rr.Clear(recursive=False))
             self._linked = False
-        self._log_nodes_state(state)
+        self._log_nodes_state(state, slot_s)
         self._scalar("cost/sum_aoi", sum_aoi)
         self.rec.log(
             "events",
