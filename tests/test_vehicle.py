@@ -583,10 +583,10 @@ def test_set_current_answers_with_mission_current(ground):
     assert (current.total, current.mission_state) == (6, mavlink.MISSION_STATE_PAUSED)
 
 
-def test_fence_upload_is_unsupported(ground):
-    ground.mav.mission_count_send(1, 1, 3, mavlink.MAV_MISSION_TYPE_FENCE)
+def test_rally_upload_is_unsupported(ground):
+    ground.mav.mission_count_send(1, 1, 3, mavlink.MAV_MISSION_TYPE_RALLY)
     ack = ground.expect("MISSION_ACK")
-    assert (ack.type, ack.mission_type) == (mavlink.MAV_MISSION_UNSUPPORTED, mavlink.MAV_MISSION_TYPE_FENCE)
+    assert (ack.type, ack.mission_type) == (mavlink.MAV_MISSION_UNSUPPORTED, mavlink.MAV_MISSION_TYPE_RALLY)
 
 
 def test_auto_mission_reaches_every_waypoint_in_order_and_schedules_at_them():

@@ -91,12 +91,24 @@ HEALTHY_SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_GPS
     | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
 )
+# SYS_STATUS as ArduCopter fills it (GCS_MAVLINK::update_sensor_status_flags) for what is simulated
+# here: no RC receiver (no pilot), the pre-arm check enabled while disarmed, GEOFENCE from the fence.
+SENSORS_PRESENT = (
+    HEALTHY_SENSORS
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+# What it serves, and no more: missions (float and int), the fence, COMMAND_INT, global position
+# targets, MAVLink 2, parameters as C-cast floats. Not rally points, FTP, local or attitude targets.
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
 )
 # ArduCopter 4.5.7, official release
 FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 
 from twin.vehicle import kinematics
-from twin.vehicle.conventions import LAND, RTL, RTL_ALT_M
+from twin.vehicle.conventions import LAND, RTL
 from twin.vehicle.kinematics import PointMass
 from twin.vehicle.state import _Leg, _VehicleBase
 
@@ -50,7 +50,7 @@ class FlightMixin(_VehicleBase):
         return [_Leg((self._body.east_m, self._body.north_m, 0.0), landing=True)]
 
     def _rtl_legs(self) -> list[_Leg]:
-        up_m = max(self._body.up_m, RTL_ALT_M)
+        up_m = max(self._body.up_m, self.rtl_alt_m)
         home_e, home_n = self._home
         return [
             _Leg((self._body.east_m, self._body.north_m, up_m)),

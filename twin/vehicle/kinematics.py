@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from twin.vehicle.wind import limit_airspeed
+
 # Within this distance of the target and slow enough to stop in one step, the vehicle is on it.
 ARRIVAL_TOLERANCE_M = 1e-3
 
@@ -103,11 +105,13 @@ def step(
     *,
     speed_m_s: float | None = None,
     descent_m_s: float | None = None,
+    wind_m_s: tuple[float, float] | None = None,
 ) -> PointMass:
     """Advance `state` by `dt_s` towards `target` (east, north, up in m).
 
     `speed_m_s` and `descent_m_s` override the horizontal speed and the descent rate limits
-    (DO_CHANGE_SPEED; the slower final descent of a landing).
+    (DO_CHANGE_SPEED; the slower final descent of a landing). `wind_m_s` (east, north) caps the
+    ground velocity at what the airframe's top airspeed allows against it (`twin.vehicle.wind`).
     """
     (east_m, north_m), (v_east, v_north) = approach(
         (state.east_m, state.north_m),
@@ -117,6 +121,11 @@ def step(
         limits.accel_m_s2,
         dt_s,
     )
+    if wind_m_s is not None:
+        flyable = limit_airspeed((v_east, v_north), wind_m_s)
+        if flyable != (v_east, v_north):  # the wind holds the vehicle back: it moves as it can
+            v_east, v_north = flyable
+            east_m, north_m = state.east_m + v_east * dt_s, state.north_m + v_north * dt_s
     if target[2] >= state.up_m:
         vertical_limit_m_s = limits.climb_m_s
     else:

@@ -21,6 +21,7 @@ from twin.vehicle.conventions import ABSOLUTE_ALT_FRAMES, RELATIVE_ALT_FRAMES
 from twin.vehicle.items import MissionItem, _stored_alt_m
 from twin.vehicle.kinematics import Limits, PointMass
 from twin.vehicle.link import _Link
+from twin.vehicle.wind import Wind
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,10 @@ class _VehicleBase:
     speedup: float
     limits: Limits
     acceptance_radius_m: float
+    rtl_alt_m: float  # RTL_ALT
+    land_speed_m_s: float  # LAND_SPEED
+    land_alt_low_m: float  # LAND_ALT_LOW
+    wind: Wind  # SIM_WIND_*
     battery: Battery
     prearm_failure: str | None
     schedule_supported: bool

@@ -20,7 +20,7 @@ from twin.vehicle.conventions import (
     DATA_STREAMS,
     FLIGHT_SW_VERSION,
     GUIDED_FLAG_MODES,
-    HEALTHY_SENSORS,
+    SENSORS_PRESENT,
     STREAM_DEFAULT_HZ,
 )
 from twin.vehicle.state import _VehicleBase
@@ -124,11 +124,22 @@ class TelemetryMixin(_VehicleBase):
             round(remaining * 100.0),
         )
 
+    def _sensor_flags(self) -> tuple[int, int, int]:
+        """SYS_STATUS's (present, enabled, health); the fence adds GEOFENCE (`twin.vehicle.fence`)."""
+        present = SENSORS_PRESENT
+        enabled = SENSORS_PRESENT & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        health = SENSORS_PRESENT & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if not self._armed:
+            enabled |= mavlink.MAV_SYS_STATUS_PREARM_CHECK  # ArduPilot runs its pre-arm checks disarmed
+            if self.prearm_failure is None:
+                health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        return present, enabled, health
+
     def _send_sys_status(self) -> None:
         voltage_mv, current_ca, _, remaining_pct = self._battery_numbers()
-        sensors = HEALTHY_SENSORS
+        present, enabled, health = self._sensor_flags()
         self._mav.sys_status_send(
-            sensors, sensors, sensors, 0, voltage_mv, current_ca, remaining_pct, 0, 0, 0, 0, 0, 0
+            present, enabled, health, 0, voltage_mv, current_ca, remaining_pct, 0, 0, 0, 0, 0, 0
         )
 
     def _send_battery_status(self) -> None:

@@ -15,7 +15,7 @@ import select
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Self, TextIO
 
 from pymavlink import mavutil
@@ -28,8 +28,6 @@ from twin.vehicle.conventions import (
     CMAC_HEADING_DEG,
     CMAC_ORIGIN,
     HEADING_MIN_SPEED_M_S,
-    LAND_ALT_LOW_M,
-    LAND_SPEED_M_S,
     MAX_STEPS_PER_TICK,
     PHYSICS_STEP_S,
     STABILIZE,
@@ -37,17 +35,31 @@ from twin.vehicle.conventions import (
     TICK_WALL_S,
 )
 from twin.vehicle.executor import ExecutorMixin
+from twin.vehicle.failsafe import FailsafeMixin
+from twin.vehicle.fence import FENCE, FenceMixin
 from twin.vehicle.flight import FlightMixin
 from twin.vehicle.kinematics import Limits, PointMass
 from twin.vehicle.link import VehicleError, _Link, _parse_url
 from twin.vehicle.mission import MissionMixin
+from twin.vehicle.params import ParamError, ParamsMixin, check_params, default_params
 from twin.vehicle.state import Battery, ScheduleEvent, VehicleSnapshot, _Stream, _VehicleBase
 from twin.vehicle.telemetry import TelemetryMixin
+from twin.vehicle.wind import Wind, WindError
 
 log = logging.getLogger(__name__)
 
 
-class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin, FlightMixin, _VehicleBase):
+class EmbeddedVehicle(
+    FenceMixin,
+    FailsafeMixin,
+    ParamsMixin,
+    CommandsMixin,
+    MissionMixin,
+    ExecutorMixin,
+    TelemetryMixin,
+    FlightMixin,
+    _VehicleBase,
+):
     """A simulated ArduCopter on one MAVLink link (see `twin.vehicle`'s docstring for the conventions).
 
     `start()` opens the link and starts the vehicle's thread; `stop()` ends it; the vehicle is also
@@ -59,6 +71,11 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
     ground, but never sooner than `disarm_min_wall_s` of wall time: a ground station whose lost
     acknowledgement costs a 1.5 s retry can still take off at a high speed-up. `on_schedule` is
     called on the vehicle's thread for every schedule command executed.
+
+    The arguments seed the parameter table (`twin.vehicle.params`: speed_m_s is WPNAV_SPEED,
+    acceptance_radius_m WPNAV_RADIUS, ...); `params` then sets any parameter by its ArduPilot
+    name and units ({"FS_GCS_ENABLE": 1, "SIM_WIND_SPD": 6.0}), as a PARAM_SET would.
+    `wind_seed` seeds the turbulence.
     """
 
     def __init__(
@@ -82,6 +99,8 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
         max_rate_hz: float = 50.0,
         system_id: int = 1,
         on_schedule: Callable[[ScheduleEvent], None] | None = None,
+        params: Mapping[str, float] | None = None,
+        wind_seed: int = 0,
     ):
         _parse_url(listen_url)
         positive = {
@@ -114,6 +133,15 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
         self.max_rate_hz = max_rate_hz
         self.system_id = system_id
         self.on_schedule = on_schedule
+        self.wind = Wind(seed=wind_seed)
+        self._params = default_params(self.limits, acceptance_radius_m, disarm_delay_s, battery.capacity_mah)
+        try:
+            self._params.update(check_params(params or {}))
+            self._apply_params()
+        except (ParamError, WindError) as error:
+            raise VehicleError(str(error)) from None
+        if params is None or "DISARM_DELAY" not in params:
+            self.disarm_delay_s = disarm_delay_s  # fractional seconds for tests; the parameter rounds
 
         self._lock = threading.RLock()  # re-entrant: on_schedule may call snapshot()
         self._stop = threading.Event()
@@ -146,6 +174,8 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
         self._nav_reached_s = None
 
         self._streams = {message_id: _Stream(hz) for message_id, hz in STREAM_DEFAULT_HZ.items()}
+        self._init_failsafes()
+        self._init_fence()
         self._handlers = self._message_handlers()
 
     @property
@@ -233,6 +263,7 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
                     wall_anchor_s, sim_anchor_s = now_wall_s, self._time_s
                 self._send_streams(now_wall_s)
                 self._poll_upload(now_wall_s)
+                self._poll_fence_upload(now_wall_s)
 
     def _receive(self, data: bytes) -> None:
         link = self._open_link
@@ -268,19 +299,26 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
             handler(msg)
 
     def _message_handlers(self) -> dict[str, Callable]:
+        def by_type(mission: Callable, fence: Callable) -> Callable:
+            return lambda msg: (fence if msg.mission_type == FENCE else mission)(msg)
+
         return {
+            "HEARTBEAT": self._on_heartbeat,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
             "SET_MODE": self._on_set_mode,
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_position_target,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_ITEM_INT": self._on_mission_item,
-            "MISSION_ITEM": self._on_mission_item,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_REQUEST_INT": self._on_mission_request,
-            "MISSION_REQUEST": self._on_mission_request,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+            "MISSION_COUNT": by_type(self._on_mission_count, self._on_fence_count),
+            "MISSION_ITEM_INT": by_type(self._on_mission_item, self._on_fence_item),
+            "MISSION_ITEM": by_type(self._on_mission_item, self._on_fence_item),
+            "MISSION_REQUEST_LIST": by_type(self._on_mission_request_list, self._on_fence_request_list),
+            "MISSION_REQUEST_INT": by_type(self._on_mission_request, self._on_fence_request),
+            "MISSION_REQUEST": by_type(self._on_mission_request, self._on_fence_request),
+            "MISSION_CLEAR_ALL": by_type(self._on_mission_clear_all, self._on_fence_clear_all),
             "MISSION_SET_CURRENT": self._on_mission_set_current,
         }
 
@@ -288,14 +326,16 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
         self._time_s += PHYSICS_STEP_S
         if self._armed and not self._landed and self._legs:
             leg = self._legs[0]
-            slow_landing = leg.landing and self._body.up_m <= LAND_ALT_LOW_M
+            slow_landing = leg.landing and self._body.up_m <= self.land_alt_low_m
+            self.wind.advance(PHYSICS_STEP_S)
             self._body = kinematics.step(
                 self._body,
                 leg.target,
                 self.limits,
                 PHYSICS_STEP_S,
                 speed_m_s=self._speed_m_s,
-                descent_m_s=LAND_SPEED_M_S if slow_landing else None,
+                descent_m_s=self.land_speed_m_s if slow_landing else None,
+                wind_m_s=None if self.wind.calm else self.wind.velocity_m_s,
             )
             self._flight_time_s += PHYSICS_STEP_S
             body = self._body
@@ -314,6 +354,8 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
             and waited_wall_s >= self.disarm_min_wall_s
         ):
             self._disarm()  # DISARM_DELAY: armed on the ground without taking off
+        self._check_fence()
+        self._check_failsafes()
 
 
 def run_vehicle(
