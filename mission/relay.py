@@ -2,7 +2,8 @@
 
 The ground side sends to `relay.port`; the relay forwards each datagram (one MAVLink packet) to
 the vehicle and the vehicle's replies back to whoever last sent, dropping each with probability
-`loss`, drawn from a seeded generator per direction so a run can be repeated.
+`loss`, drawn from a seeded generator per direction so a run can be repeated. `blackout(s)` drops
+everything both ways for `s` wall seconds: a link that goes down and comes back.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import random
 import selectors
 import socket
 import threading
+import time
 
 POLL_S = 0.05
 MAX_DATAGRAM = 65535
@@ -33,11 +35,22 @@ class LossyRelay:
         self._vehicle_side.bind((host, 0))
         self.port = self._ground_side.getsockname()[1]
         self._ground_addr: tuple[str, int] | None = None
+        self._blackout_until = 0.0  # time.monotonic() before which nothing passes
+        self.blackouts: list[tuple[float, float]] = []  # (start, end) of each, time.monotonic()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"lossy-relay {self.port}", daemon=True)
         self._thread.start()
 
+    def blackout(self, duration_s: float) -> None:
+        """Drop every packet, both ways, for the next `duration_s` wall seconds."""
+        start = time.monotonic()
+        self._blackout_until = start + duration_s
+        self.blackouts.append((start, self._blackout_until))
+
     def _keep(self, direction: str) -> bool:
+        if time.monotonic() < self._blackout_until:
+            self.dropped[direction] += 1
+            return False
         if self._rng[direction].random() < self.loss:
             self.dropped[direction] += 1
             return False

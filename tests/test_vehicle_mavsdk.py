@@ -7,14 +7,21 @@ import socket
 import time
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from test_fly import fly, start_sitl, stop
 from test_vehicle import GUIDED, Ground, lat_lon_e7, survey_mission
 
+from mission.fence import grid_fence
+from planner.flight.plan import grid_origin
+from twin.scenario import load_scenario
 from twin.vehicle import EmbeddedVehicle, MissionItem
+from twin.vehicle.params import PARAMS, REAL32
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.mission_raw import MissionItem as MavsdkMissionItem  # noqa: E402
 from mavsdk.plugins.mission_raw import MissionRaw  # noqa: E402
+from mavsdk.plugins.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
 
 WAIT_S = 10.0
@@ -124,3 +131,42 @@ def test_mavsdk_over_udp_uploads_arms_takes_off_and_flies_the_mission():
             assert wait_for(lambda: position_e7(telemetry), landed_e7) == landed_e7
     finally:
         station.close()
+
+
+def test_mavsdk_on_planner_sitl_fetches_every_parameter_sets_one_and_reads_it_back():
+    proc, url = start_sitl("tcp:127.0.0.1:0", speedup="20")
+    station = MavsdkStation(f"tcpout://127.0.0.1:{url.rsplit(':', 1)[1]}")
+    try:
+        param = Param(station.autopilot())
+        every = param.get_all_params()
+        fetched = {p.name: p.value for p in every.int_params} | {p.name: p.value for p in every.float_params}
+        assert set(fetched) == {spec.name for spec in PARAMS}
+        assert {p.name for p in every.float_params} == {s.name for s in PARAMS if s.param_type == REAL32}
+        assert fetched["WPNAV_SPEED"] == 1000.0 and fetched["FENCE_ACTION"] == 1
+        param.set_param_float("WPNAV_SPEED", 750.0)
+        assert param.get_param_float("WPNAV_SPEED") == 750.0
+        param.set_param_int("FS_GCS_ENABLE", 5)
+        assert param.get_param_int("FS_GCS_ENABLE") == 5
+    finally:
+        station.close()
+        stop(proc)
+
+
+def test_mavsdk_downloads_the_fence_the_planner_uploaded_before_arming():
+    proc, url = start_sitl("tcp:127.0.0.1:0", speedup="100")
+    station = None
+    try:
+        result = fly("--connect", url)
+        assert result.returncode == 0, result.stderr
+        assert "-- Fence: the grid plus 20 m (4 vertices), FENCE_ENABLE = 1" in result.stdout
+        station = MavsdkStation(f"tcpout://127.0.0.1:{url.rsplit(':', 1)[1]}")
+        fence = MissionRaw(station.autopilot()).download_geofence()
+        scenario = load_scenario("paper-2")
+        expected = grid_fence(scenario.grid_size, scenario.cell_size_m, grid_origin(scenario), 20.0)
+        assert [(i.seq, i.command, i.param1, i.x, i.y, i.mission_type) for i in fence] == [
+            (e.seq, e.command, e.param1, e.x, e.y, mavlink.MAV_MISSION_TYPE_FENCE) for e in expected
+        ]
+    finally:
+        if station is not None:
+            station.close()
+        stop(proc)

@@ -171,10 +171,42 @@ def cmd_sitl(args) -> int:
             f"{scenario.grid_size} grid of {scenario.cell_size_m:g} m cells with the start cell "
             f"{list(scenario.start)} at this vehicle's home"
         )
+    params = sitl_params(args.param, args.wind)
     run_vehicle(
-        args.listen, args.speedup, prearm_failure=args.prearm_failure, schedule_supported=not args.no_schedule
+        args.listen,
+        args.speedup,
+        prearm_failure=args.prearm_failure,
+        schedule_supported=not args.no_schedule,
+        params=params,
     )
     return 0
+
+
+def sitl_params(assignments: list[str], wind: str | None) -> dict[str, float]:
+    """`--param NAME=VALUE` and `--wind SPEED,FROM_DEG[,TURB]` as the vehicle's parameters."""
+    params: dict[str, float] = {}
+    for text in assignments:
+        name, sep, value = text.partition("=")
+        try:
+            params[name.strip().upper()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise UsageError(f"--param must be NAME=VALUE with a number, got {text!r}")
+    if wind is not None:
+        params.update(zip(("SIM_WIND_SPD", "SIM_WIND_DIR", "SIM_WIND_TURB"), parse_cli_wind(wind)))
+    return params
+
+
+def parse_cli_wind(text: str | None) -> tuple[float, float, float] | None:
+    from twin.vehicle.wind import WindError, parse_wind
+
+    if text is None:
+        return None
+    try:
+        return parse_wind(text)
+    except WindError as error:
+        raise UsageError(str(error)) from None
 
 
 def cmd_fly(args) -> int:
@@ -187,6 +219,7 @@ def cmd_fly(args) -> int:
         raise UsageError("ground-node state (AoI, batteries) comes only from the twin for now: add --twin")
     model = Model(load_scenario(args.scenario))
     policy = make_cli_policy(args.policy or default_fly_policy(model), model)
+    wind = parse_cli_wind(args.wind)
     log = (
         (lambda line: print(line, file=sys.stderr, flush=True))
         if args.json
@@ -210,7 +243,12 @@ def cmd_fly(args) -> int:
             recorder = stack.enter_context(
                 Recorder(model, path=args.rrd, spawn=args.spawn, policy=policy.name)
             )
-        options = FlightOptions(mode=args.mode, speedup_hint=args.speedup)
+        options = FlightOptions(
+            mode=args.mode,
+            speedup_hint=args.speedup,
+            wind=wind,
+            fence_margin_m=None if args.no_fence else FlightOptions.fence_margin_m,
+        )
         summary = fly(model, policy, link, options, seed=args.seed, recorder=recorder, log=log)
     if args.json:
         _print_json({"policy": policy.name, **summary.to_json()})

@@ -21,6 +21,16 @@ from planner.experiments.reproduce import FIGURES as REPRODUCE_FIGURES
 from planner.learning.train_args import add_train_arguments
 
 
+def _add_wind_argument(p) -> None:
+    p.add_argument(
+        "--wind",
+        default=None,
+        metavar="SPEED,FROM_DEG[,TURB]",
+        help="simulated wind as ArduPilot SITL's SIM_WIND_SPD, SIM_WIND_DIR and SIM_WIND_TURB: "
+        "m/s, the direction it blows from in degrees, turbulence in m/s (default: still air)",
+    )
+
+
 def _add_recording_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rrd",
@@ -264,6 +274,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="answer the schedule command MAV_CMD_USER_1 UNSUPPORTED, as stock ArduPilot does",
     )
+    _add_wind_argument(p)
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set an ArduPilot parameter at start, in its own units (repeatable): "
+        "FS_GCS_ENABLE=1, BATT_FS_LOW_ACT=2, FENCE_ENABLE=1, WPNAV_SPEED=500 ...",
+    )
     p.set_defaults(func=cmd_sitl)
 
     p = sub.add_parser(
@@ -326,6 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="wait this long for the vehicle's heartbeat (default 10)",
     )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
+    _add_wind_argument(p)
+    p.add_argument(
+        "--no-fence",
+        action="store_true",
+        help="do not upload the geofence (the grid plus 20 m, FENCE_ENABLE = 1) before arming",
+    )
     p.add_argument(
         "--json",
         action="store_true",

@@ -17,9 +17,11 @@ from dataclasses import asdict, dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission.control import CommandRefused, GroundLink, LinkError
+from mission.fence import grid_fence
 from mission.geo import GeoOrigin, cell_to_enu, cell_to_geodetic, geodetic_to_enu
 from mission.items import waypoint_slots
-from mission.protocol import upload_mission
+from mission.params import ParamProtocolError, set_param
+from mission.protocol import MissionError, upload_mission
 from planner.flight.plan import grid_origin, plan_mission
 from planner.policies.base import Policy, run_episode
 from twin.model import MOVE_DELTAS, MOVES, Model, State
@@ -48,6 +50,8 @@ class FlightOptions:
         None  # where cell (0, 0) is centred; None: the start cell at the vehicle's home
     )
     speedup_hint: float = 1.0  # the vehicle's time speed-up, to turn vehicle timeouts into wall time
+    fence_margin_m: float | None = 20.0  # the fence is the grid plus this; None: no fence uploaded
+    wind: tuple[float, float, float] | None = None  # SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB to set
 
 
 @dataclass
@@ -209,6 +213,52 @@ class Flight:
         except (LinkError, CommandRefused) as exc:  # the vehicle's default rate still serves
             self.log(f"   note: position rate not set ({exc}); flying on the vehicle's default rate")
         self._anchor_grid()
+        if self.options.wind is not None:
+            self._set_wind(self.options.wind)
+        if self.options.fence_margin_m is not None:
+            self._upload_fence(self.options.fence_margin_m)
+
+    def _set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> float:
+        link = self.link
+        return set_param(link, link.target_system, link.target_component, name, value, param_type).value
+
+    def _set_wind(self, wind: tuple[float, float, float]) -> None:
+        """SITL's wind parameters, set over MAVLink: the embedded vehicle and ArduPilot SITL have them."""
+        speed_m_s, from_deg, turbulence_m_s = wind
+        try:
+            for name, value in (
+                ("SIM_WIND_SPD", speed_m_s),
+                ("SIM_WIND_DIR", from_deg),
+                ("SIM_WIND_TURB", turbulence_m_s),
+            ):
+                self._set_param(name, value)
+        except ParamProtocolError as exc:
+            raise FlightError(f"--wind: {exc}; only a simulated vehicle has SIM_WIND_* parameters") from None
+        self.log(f"-- Wind: {speed_m_s:g} m/s from {from_deg:g} deg, turbulence {turbulence_m_s:g} m/s")
+        self._event(f"wind {speed_m_s:g} m/s from {from_deg:g} deg, turbulence {turbulence_m_s:g} m/s")
+
+    def _upload_fence(self, margin_m: float) -> None:
+        """Before arming: the grid plus `margin_m` as an inclusion fence, and FENCE_ENABLE = 1.
+
+        A vehicle that refuses the fence or has no FENCE_ENABLE flies on without one, said once.
+        """
+        scenario, link = self.scenario, self.link
+        items = grid_fence(scenario.grid_size, scenario.cell_size_m, self.origin, margin_m)
+        try:
+            upload_mission(
+                link,
+                items,
+                link.target_system,
+                link.target_component,
+                mission_type=mavlink.MAV_MISSION_TYPE_FENCE,
+            )
+            self._set_param("FENCE_ENABLE", 1.0, mavlink.MAV_PARAM_TYPE_INT8)
+        except (MissionError, ParamProtocolError) as exc:
+            self.log(f"   note: no fence ({exc}); flying without one")
+            self._event(f"no fence: {exc}", level="WARN")
+            return
+        self.log(f"-- Fence: the grid plus {margin_m:g} m ({len(items)} vertices), FENCE_ENABLE = 1")
+        self._event(f"fence uploaded: the grid plus {margin_m:g} m, enabled")
 
     def _arm(self) -> None:
         self.log("-- GUIDED, arming")

@@ -83,7 +83,10 @@ def parse_wind(text: str) -> tuple[float, float, float]:
     if len(values) == 2:
         values.append(0.0)
     speed, from_deg, turbulence = values
-    Wind(speed, from_deg, turbulence)  # the same checks as the vehicle's
+    try:
+        Wind(speed, from_deg, turbulence)  # the same checks as the vehicle's
+    except WindError as error:
+        raise WindError(f"--{error}") from None
     return speed, from_deg, turbulence
 
 
