@@ -38,8 +38,14 @@ Where it differs from ArduCopter SITL, on purpose: the modes flown are STABILIZE
 LOITER, RTL, LAND and BRAKE (others are refused); with no pilot, STABILIZE holds position like
 LOITER; there are no terrain frames; velocity targets are ignored; a forced disarm in flight puts
 the vehicle on the ground at once; RTL climbs to `RTL_ALT_M`, flies home and lands without the
-loiter; only the MISSION mission type is served (fence and rally: UNSUPPORTED); a HEARTBEAT goes
-out at once on every mode change. As in AP_Mission, an upload that fails keeps the items it had
+loiter; the MISSION and FENCE mission types are served (rally: UNSUPPORTED), and only the
+polygon fence type is flown; a HEARTBEAT goes out at once on every mode change.
+
+Parameters (`params`): every ArduPilot parameter the vehicle uses, served over the parameter
+protocol; a PARAM_SET takes effect at once. `EmbeddedVehicle(params={...})` sets them at start.
+Wind (SIM_WIND_*) holds the airframe back within its top airspeed (`wind`); the GCS and battery
+failsafes (`failsafe`) and the polygon fence (`fence`) switch to RTL or LAND as configured, after
+ArduCopter's STATUSTEXT. As in AP_Mission, an upload that fails keeps the items it had
 received, and the mission is truncated to the new count as soon as MISSION_COUNT arrives.
 
 The package, one concept a module (`EmbeddedVehicle` is composed from the mixins):
@@ -58,6 +64,10 @@ The package, one concept a module (`EmbeddedVehicle` is composed from the mixins
     mission      `MissionMixin`: the mission protocol (upload, download, clear, set current).
     commands     `CommandsMixin`: COMMAND_LONG/COMMAND_INT/SET_MODE/position targets, arming,
                  mode changes.
+    params       the parameter table and `ParamsMixin`, the parameter protocol.
+    wind         `Wind` (SIM_WIND_*) and the airspeed cap the position controller flies under.
+    failsafe     `FailsafeMixin`: the GCS heartbeat and low battery failsafes, Copter's actions.
+    fence        `FenceMixin`: the FENCE mission type, the breach check, SYS_STATUS's GEOFENCE.
     vehicle      `EmbeddedVehicle` (life cycle, the thread's loop, receive and dispatch, the
                  physics step) and `run_vehicle`.
 The names below are re-exported here. The constants are read where they are used: a test that

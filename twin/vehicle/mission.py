@@ -1,6 +1,7 @@
 """The mission protocol, the vehicle's side: upload, download, clear and set current, as ArduPilot does.
 
-Only the MISSION mission type is served (fence and rally: UNSUPPORTED); seq 0 is the current home.
+The MISSION mission type (the FENCE type: `twin.vehicle.fence`; rally: UNSUPPORTED); seq 0 is the
+current home.
 An upload asks for each item with MISSION_REQUEST_INT (MISSION_REQUEST with
 `mission_request_int=False`), asks again after `MISSION_REREQUEST_S` and cancels after
 `MISSION_UPLOAD_TIMEOUT_S` without an item, both wall time: they belong to the link. As in
