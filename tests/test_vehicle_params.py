@@ -181,3 +181,18 @@ def test_parse_wind(text, expected):
 def test_parse_wind_names_the_bad_field(text, field):
     with pytest.raises(WindError, match=field):
         parse_wind(text)
+
+
+def test_a_negative_wind_speed_or_an_unknown_parameter_is_one_line_naming_it_and_exit_2():
+    import subprocess
+    import sys
+
+    for args, says in (
+        (["fly", "--twin", "--wind=-3,90"], "--wind speed"),
+        (["sitl", "--listen", "udp:127.0.0.1:0", "--param", "NO_SUCH=1"], "NO_SUCH"),
+    ):
+        result = subprocess.run(
+            [sys.executable, "-m", "planner.cli", *args], capture_output=True, text=True, timeout=60
+        )
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2 and len(lines) == 1 and says in lines[0], result.stderr
