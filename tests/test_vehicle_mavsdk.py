@@ -158,7 +158,7 @@ def test_mavsdk_downloads_the_fence_the_planner_uploaded_before_arming():
     try:
         result = fly("--connect", url)
         assert result.returncode == 0, result.stderr
-        assert "-- Fence: the grid plus 20 m (4 vertices), FENCE_ENABLE = 1" in result.stdout
+        assert "-- Fence: the grid plus 20 m (4 vertices), FENCE_TYPE = 4, FENCE_ENABLE = 1" in result.stdout
         station = MavsdkStation(f"tcpout://127.0.0.1:{url.rsplit(':', 1)[1]}")
         fence = MissionRaw(station.autopilot()).download_geofence()
         scenario = load_scenario("paper-2")

@@ -349,7 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-fence",
         action="store_true",
-        help="do not upload the geofence (the grid plus 20 m, FENCE_ENABLE = 1) before arming",
+        help="do not upload the geofence (the grid plus 20 m; FENCE_TYPE = 4, FENCE_ENABLE = 1) "
+        "before arming",
     )
     p.add_argument(
         "--json",

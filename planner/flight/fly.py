@@ -31,6 +31,7 @@ TAKEOFF_TOLERANCE_M = 1.0
 ARM_ATTEMPTS = 5
 # A flight outlives a lost ack: 10 retries fail one command in 10^5 at 20% loss each way, 5 in 500.
 FLIGHT_COMMAND_RETRIES = 10
+FENCE_TYPE_POLYGON = 4.0  # AC_Fence's FENCE_TYPE bit for polygons (and circles from the fence items)
 CLIMB_CHECK_S = 3.0  # vehicle seconds to see a climb after an ambiguous take-off refusal
 
 
@@ -238,9 +239,11 @@ class Flight:
         self._event(f"wind {speed_m_s:g} m/s from {from_deg:g} deg, turbulence {turbulence_m_s:g} m/s")
 
     def _upload_fence(self, margin_m: float) -> None:
-        """Before arming: the grid plus `margin_m` as an inclusion fence, and FENCE_ENABLE = 1.
+        """Before arming: the grid plus `margin_m` as an inclusion fence, FENCE_TYPE = 4, FENCE_ENABLE = 1.
 
-        A vehicle that refuses the fence or has no FENCE_ENABLE flies on without one, said once.
+        FENCE_TYPE 4 is the polygon alone: ArduCopter's default 7 adds a 100 m altitude ceiling and
+        a 300 m circle about home, which a flight at h = 100 m over a 1 km grid would breach.
+        A vehicle that refuses the fence or has no such parameters flies on without one, said once.
         """
         scenario, link = self.scenario, self.link
         items = grid_fence(scenario.grid_size, scenario.cell_size_m, self.origin, margin_m)
@@ -252,12 +255,16 @@ class Flight:
                 link.target_component,
                 mission_type=mavlink.MAV_MISSION_TYPE_FENCE,
             )
+            self._set_param("FENCE_TYPE", FENCE_TYPE_POLYGON, mavlink.MAV_PARAM_TYPE_INT8)
             self._set_param("FENCE_ENABLE", 1.0, mavlink.MAV_PARAM_TYPE_INT8)
         except (MissionError, ParamProtocolError) as exc:
             self.log(f"   note: no fence ({exc}); flying without one")
             self._event(f"no fence: {exc}", level="WARN")
             return
-        self.log(f"-- Fence: the grid plus {margin_m:g} m ({len(items)} vertices), FENCE_ENABLE = 1")
+        self.log(
+            f"-- Fence: the grid plus {margin_m:g} m ({len(items)} vertices), "
+            "FENCE_TYPE = 4, FENCE_ENABLE = 1"
+        )
         self._event(f"fence uploaded: the grid plus {margin_m:g} m, enabled")
 
     def _arm(self) -> None:
