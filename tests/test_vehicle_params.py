@@ -78,6 +78,12 @@ def test_set_echoes_the_stored_value_rounds_integers_and_ignores_unknown_names(v
     assert vehicle.param("FENCE_ACTION") == 2.0
     with pytest.raises(ParamProtocolError, match="NO_SUCH"):
         set_param(channel, 1, AUTOPILOT, "NO_SUCH", 1.0, retries=1, timeout_s=0.3)
+    set_param(channel, 1, AUTOPILOT, "SIM_WIND_SPD", 6.0)
+    assert (
+        set_param(channel, 1, AUTOPILOT, "SIM_WIND_SPD", -2.0).value == 6.0
+    )  # refused: the old value echoed
+    assert vehicle.wind.speed_m_s == 6.0
+    assert "Param write denied (SIM_WIND_SPD)" in channel.ground.texts()
 
 
 def leg_time_s(vehicle: EmbeddedVehicle, ground: Ground, east_m: float) -> float:

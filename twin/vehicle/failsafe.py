@@ -14,7 +14,8 @@ the battery is low when its voltage stays below BATT_LOW_VOLT for BATT_LOW_TIMER
 once when the remaining capacity falls below BATT_LOW_MAH. "Battery 1 is low 11.89V used 100 mAh",
 then as GCS: on the ground it disarms ("Battery Failsafe - Disarming"), in flight "Battery
 Failsafe" and BATT_FS_LOW_ACT: 0 none, 1 LAND, 2 RTL, 3 SmartRTL else RTL, 4 SmartRTL else LAND,
-5 disarm (terminate), 6 DO_LAND_START else RTL, 7 BRAKE else LAND. It happens once a flight.
+5 disarm (terminate), 6 DO_LAND_START else RTL, 7 BRAKE else LAND. It happens once, until the
+vehicle restarts (AP_BattMonitor keeps its failsafe state).
 
 SmartRTL and AUTO_RTL are not flown here, so their fallbacks are taken with ArduCopter's texts
 ("SmartRTL Unavailable, Trying RTL Mode"). Every failsafe's text goes out before its mode change,

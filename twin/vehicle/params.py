@@ -3,7 +3,9 @@
 PARAM_REQUEST_LIST sends every parameter as PARAM_VALUE, in index order; PARAM_REQUEST_READ
 sends one, by name or by index; PARAM_SET changes one and echoes it with PARAM_VALUE, as
 ArduPilot does: an unknown name gets no answer, NaN or infinity is ignored, an integer parameter
-is rounded and clamped to its type's range. Values travel as float (MAV_PARAM_TYPE says what they
+is rounded and clamped to its type's range. A value the vehicle cannot fly with (a negative wind
+speed or turbulence) is refused with "Param write denied (NAME)", and the echo carries the value
+kept. Values travel as float (MAV_PARAM_TYPE says what they
 are: ArduPilot's C-cast encoding, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST).
 
 Each parameter is in ArduPilot's units (WPNAV_SPEED in cm/s, RTL_ALT in cm); a set takes effect
@@ -15,6 +17,7 @@ when it sees the parameter change.
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 from collections.abc import Mapping
@@ -24,8 +27,10 @@ from typing import NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from twin.vehicle.kinematics import Limits
-from twin.vehicle.state import _VehicleBase
-from twin.vehicle.wind import Wind
+from twin.vehicle.telemetry import TelemetryMixin
+from twin.vehicle.wind import Wind, WindError
+
+log = logging.getLogger(__name__)
 
 INT8, INT16, INT32, REAL32 = (
     mavlink.MAV_PARAM_TYPE_INT8,
@@ -147,7 +152,7 @@ def check_params(values: Mapping[str, float]) -> dict[str, float]:
     return {name: stored_value(name, float(value)) for name, value in values.items()}
 
 
-class ParamsMixin(_VehicleBase):
+class ParamsMixin(TelemetryMixin):
     """PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET, and what a parameter changes."""
 
     _params: dict[str, float]
@@ -173,11 +178,20 @@ class ParamsMixin(_VehicleBase):
         self.land_speed_m_s = max(p["LAND_SPEED"], SPEED_MIN_CM_S) / 100.0
         self.land_alt_low_m = max(p["LAND_ALT_LOW"], 0.0) / 100.0
         self.battery = replace(self.battery, capacity_mah=max(p["BATT_CAPACITY"], 1.0))
-        self.wind = Wind(p["SIM_WIND_SPD"], p["SIM_WIND_DIR"], p["SIM_WIND_TURB"], seed=self.wind.seed)
+        wind = (p["SIM_WIND_SPD"], p["SIM_WIND_DIR"] % 360.0, p["SIM_WIND_TURB"])
+        if wind != (self.wind.speed_m_s, self.wind.from_deg, self.wind.turbulence_m_s):
+            self.wind = Wind(*wind, seed=self.wind.seed)  # a new wind; the gusts go on otherwise
 
     def _set_param(self, name: str, value: float) -> None:
+        """Store and apply `value`; ParamError (and the old value kept) if the vehicle cannot take it."""
+        old = self._params[name]
         self._params[name] = stored_value(name, value)
-        self._apply_params()
+        try:
+            self._apply_params()
+        except WindError as error:  # a negative wind speed or turbulence
+            self._params[name] = old
+            self._apply_params()
+            raise ParamError(str(error)) from None
         if name == "WPNAV_SPEED":
             self._speed_m_s = self.limits.speed_m_s  # AC_WPNav picks up a changed WPNAV_SPEED at once
 
@@ -204,11 +218,14 @@ class ParamsMixin(_VehicleBase):
         name = _param_id(msg.param_id)
         if name not in PARAM_INDEX:
             return  # ArduPilot does not answer a set of a parameter it does not have
+        if not math.isfinite(msg.param_value):
+            return  # AP_Param::set_float ignores NaN and infinity
         try:
             self._set_param(name, msg.param_value)
-        except ParamError:
-            return  # NaN or infinity: AP_Param::set_float ignores it
-        self._send_param(PARAM_INDEX[name])
+        except ParamError as error:
+            self._text(mavlink.MAV_SEVERITY_WARNING, f"Param write denied ({name})")
+            log.info("PARAM_SET %s refused: %s", name, error)
+        self._send_param(PARAM_INDEX[name])  # the value now: the new one, or the old one kept
 
 
 def _param_id(raw: str | bytes) -> str:
