@@ -4,6 +4,8 @@ what a PARAM_SET changes, SYS_STATUS's sensor flags, AUTOPILOT_VERSION's capabil
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_vehicle import GUIDED, Ground, lat_lon_e7
 
@@ -202,3 +204,39 @@ def test_a_negative_wind_speed_or_an_unknown_parameter_is_one_line_naming_it_and
         )
         lines = result.stderr.strip().splitlines()
         assert result.returncode == 2 and len(lines) == 1 and says in lines[0], result.stderr
+
+
+def test_turbulence_has_the_asked_spread_and_repeats_with_its_seed():
+    import statistics
+
+    from twin.vehicle.wind import Wind
+
+    def gusts(seed: int) -> list[float]:
+        wind = Wind(5.0, 0.0, 2.0, seed=seed)  # from the north: the steady part blows south, -5 m/s north
+        samples = []
+        for _ in range(50_000):  # 1000 s at the physics step
+            wind.advance(0.02)
+            samples.append(wind.velocity_m_s[1] + 5.0)
+        return samples
+
+    first = gusts(3)
+    assert statistics.pstdev(first) == pytest.approx(2.0, rel=0.15)
+    assert abs(statistics.fmean(first)) < 0.3
+    assert gusts(3) == first and gusts(4) != first
+
+
+@given(
+    st.tuples(st.floats(-20, 20), st.floats(-20, 20)),
+    st.tuples(st.floats(-14, 14), st.floats(-14, 14)),
+)
+@settings(max_examples=200, deadline=None)
+def test_limit_airspeed_caps_the_airspeed_and_leaves_a_flyable_velocity_alone(velocity, wind):
+    import math
+
+    from twin.vehicle.wind import limit_airspeed
+
+    flown = limit_airspeed(velocity, wind)
+    airspeed = math.hypot(flown[0] - wind[0], flown[1] - wind[1])
+    assert airspeed <= AIRSPEED_MAX_M_S + 1e-9
+    if math.hypot(velocity[0] - wind[0], velocity[1] - wind[1]) <= AIRSPEED_MAX_M_S:
+        assert flown == velocity
