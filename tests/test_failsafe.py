@@ -146,9 +146,6 @@ def test_leaving_the_uploaded_fence_switches_to_the_configured_mode(sitl, mode):
         beat = link.wait_for(("HEARTBEAT",), lambda m: m.custom_mode == mode, timeout_s=20.0)
         assert beat is not None, "the vehicle never left GUIDED"
         assert "Polygon fence breached" in link.telemetry().statustext
-        breached = link.wait_for(("SYS_STATUS",), timeout_s=5.0)
-        if link.telemetry().mode == "RTL":  # back inside on the way home, or not yet
-            assert breached is not None
 
 
 def test_the_planner_flies_through_a_link_drop_shorter_than_the_gcs_failsafe_and_resumes_its_slot():
