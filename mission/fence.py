@@ -3,7 +3,8 @@
 `grid_fence` gives the four corners of the square that holds every cell of the grid (each cell
 centre plus half a cell), widened by `margin_m` on each side, as
 MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION items (param1 = 4, the vertex count; frame
-MAV_FRAME_GLOBAL, lat / lon in degrees * 1e7), counter-clockwise from the corner beyond cell (0, 0) (the south-west one at heading 0).
+MAV_FRAME_GLOBAL, lat / lon in degrees * 1e7), counter-clockwise from the corner beyond cell
+(0, 0) (the south-west one at heading 0); the square turns with the grid's heading.
 `mission.protocol.upload_mission(..., mission_type=MAV_MISSION_TYPE_FENCE)` sends them.
 """
 
