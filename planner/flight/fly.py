@@ -17,9 +17,11 @@ from dataclasses import asdict, dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission.control import CommandRefused, GroundLink, LinkError, wpnav_speed_m_s
+from mission.fence import grid_fence
 from mission.geo import GeoOrigin, cell_to_geodetic, cell_to_grid_m, geodetic_to_grid_m
 from mission.items import waypoint_slots
-from mission.protocol import upload_mission
+from mission.params import ParamProtocolError, set_param
+from mission.protocol import MissionError, upload_mission
 from planner.flight.clock import aoi_seconds, default_slot_seconds
 from planner.flight.ferry import MAX_FERRY_M, check_ferry, ferry_distance_m
 from planner.flight.plan import grid_origin, plan_mission, route_latlon
@@ -31,6 +33,7 @@ TAKEOFF_TOLERANCE_M = 1.0
 ARM_ATTEMPTS = 5
 # A flight outlives a lost ack: 10 retries fail one command in 10^5 at 20% loss each way, 5 in 500.
 FLIGHT_COMMAND_RETRIES = 10
+FENCE_TYPE_POLYGON = 4.0  # AC_Fence's FENCE_TYPE bit for polygons (and circles from the fence items)
 CLIMB_CHECK_S = 3.0  # vehicle seconds to see a climb after an ambiguous take-off refusal
 
 
@@ -51,6 +54,8 @@ class FlightOptions:
         None  # where cell (0, 0) is centred; None: the start cell at the vehicle's home
     )
     speedup_hint: float = 1.0  # the vehicle's time speed-up, to turn vehicle timeouts into wall time
+    fence_margin_m: float | None = 20.0  # the fence is the grid plus this; None: no fence uploaded
+    wind: tuple[float, float, float] | None = None  # SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB to set
 
 
 @dataclass
@@ -254,6 +259,58 @@ class Flight:
             self.log(f"   note: position rate not set ({exc}); flying on the vehicle's default rate")
         self._anchor_grid()
         self._start_clock()
+        if self.options.wind is not None:
+            self._set_wind(self.options.wind)
+        if self.options.fence_margin_m is not None:
+            self._upload_fence(self.options.fence_margin_m)
+
+    def _set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> float:
+        link = self.link
+        return set_param(link, link.target_system, link.target_component, name, value, param_type).value
+
+    def _set_wind(self, wind: tuple[float, float, float]) -> None:
+        """SITL's wind parameters, set over MAVLink: the embedded vehicle and ArduPilot SITL have them."""
+        speed_m_s, from_deg, turbulence_m_s = wind
+        try:
+            for name, value in (
+                ("SIM_WIND_SPD", speed_m_s),
+                ("SIM_WIND_DIR", from_deg),
+                ("SIM_WIND_TURB", turbulence_m_s),
+            ):
+                self._set_param(name, value)
+        except ParamProtocolError as exc:
+            raise FlightError(f"--wind: {exc}; only a simulated vehicle has SIM_WIND_* parameters") from None
+        self.log(f"-- Wind: {speed_m_s:g} m/s from {from_deg:g} deg, turbulence {turbulence_m_s:g} m/s")
+        self._event(f"wind {speed_m_s:g} m/s from {from_deg:g} deg, turbulence {turbulence_m_s:g} m/s")
+
+    def _upload_fence(self, margin_m: float) -> None:
+        """Before arming: the grid plus `margin_m` as an inclusion fence, FENCE_TYPE = 4, FENCE_ENABLE = 1.
+
+        FENCE_TYPE 4 is the polygon alone: ArduCopter's default 7 adds a 100 m altitude ceiling and
+        a 300 m circle about home, which a flight at h = 100 m over a 1 km grid would breach.
+        A vehicle that refuses the fence or has no such parameters flies on without one, said once.
+        """
+        scenario, link = self.scenario, self.link
+        items = grid_fence(scenario.grid_size, scenario.cell_size_m, self.origin, margin_m)
+        try:
+            upload_mission(
+                link,
+                items,
+                link.target_system,
+                link.target_component,
+                mission_type=mavlink.MAV_MISSION_TYPE_FENCE,
+            )
+            self._set_param("FENCE_TYPE", FENCE_TYPE_POLYGON, mavlink.MAV_PARAM_TYPE_INT8)
+            self._set_param("FENCE_ENABLE", 1.0, mavlink.MAV_PARAM_TYPE_INT8)
+        except (MissionError, ParamProtocolError) as exc:
+            self.log(f"   note: no fence ({exc}); flying without one")
+            self._event(f"no fence: {exc}", level="WARN")
+            return
+        self.log(
+            f"-- Fence: the grid plus {margin_m:g} m ({len(items)} vertices), "
+            "FENCE_TYPE = 4, FENCE_ENABLE = 1"
+        )
+        self._event(f"fence uploaded: the grid plus {margin_m:g} m, enabled")
 
     def _arm(self) -> None:
         self.log("-- GUIDED, arming")
