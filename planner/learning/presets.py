@@ -1,12 +1,13 @@
 """Named DQN hyperparameter sets for `planner train --preset NAME`.
 
-- `paper`: the authors' settings (docs/model.md, "The paper's learner"), for side-by-side comparison:
-  one hidden layer of 200, Adam 1e-3, batch 200, epsilon 0.1 fixed, the target network updated
-  every step, 1000 random steps first, one gradient step per environment step, one environment,
-  raw observations and costs, plain DQN (the authors' agent), Huber loss (TF-Agents' default).
-  Its steps and replay size follow the paper's scenario: 50k steps and 1e5 transitions for
-  scenario 1, 500k and 2e6 for scenarios 3-4, 2M and 2e6 for scenario 5 (and any other scenario
-  is given 500k and 2e6).
+- `paper`: the authors' TF-Agents learner (docs/model.md, "The paper's learner"), for side-by-side
+  comparison: one hidden layer of 200, Adam 1e-3, batch 200, epsilon 0.1 fixed, the target network
+  copied every gradient step (tau 1.0), gamma 1, 1000 random steps first, one gradient step per
+  environment step, one environment, raw observations and costs, plain DQN, no gradient clipping,
+  the plain squared error (their `element_wise_squared_loss`; Huber diverges at raw cost scale,
+  benchmarks/bench_authors.md), greedy G every 500 steps as they evaluate. Its steps and replay
+  size follow the paper's scenario: 50k steps and 1e5 transitions for scenario 1, 500k and 2e6
+  for scenarios 3-4, 2M and 2e6 for scenario 5 (and any other scenario is given 500k and 2e6).
 - `default`: the project's, tuned to reach the optimum fastest on a 2-core CPU: 64 parallel
   episodes with one gradient step per 8 transitions, inputs and costs normalised, Double DQN,
   3-step targets that stop before exploring actions, soft target updates, Adam 3e-3. Per
@@ -40,9 +41,9 @@ PAPER = DQNConfig(
     double_dqn=False,
     normalize_obs=False,
     normalize_cost=False,
-    huber=True,
+    huber=False,  # their element_wise_squared_loss: Huber diverges on raw costs (bench_authors.md)
     max_grad_norm=0.0,
-    eval_interval=1_000,
+    eval_interval=500,
 )
 
 DEFAULT = DQNConfig(

@@ -1,0 +1,72 @@
+"""The `paper` preset is the authors' TF-Agents learner, and it learns where theirs does (issue 14).
+
+The full acceptance run (2 of 3 seeds at G = 14 within the preset's 50k steps on paper-1-y5) is
+a benchmark: benchmarks/bench_authors.py, results in benchmarks/bench_authors.md.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import replace
+
+from planner.learning.presets import preset_config
+from planner.learning.train import train
+from twin.scenario import PRESETS
+
+# The squared error stays within a few units of G^2 once learning starts; the Huber loss the
+# preset had before issue 14 is already above 900 after 1000 gradient steps and keeps growing.
+BOUNDED_LOSS = 100.0
+
+
+def test_paper_preset_is_the_authors_learner():
+    config = preset_config("paper", PRESETS["paper-1-y5"])
+    assert (config.hidden_sizes, config.learning_rate, config.batch_size, config.buffer_size) == (
+        (200,),
+        1e-3,
+        200,
+        100_000,
+    )
+    assert (config.learning_starts, config.num_envs, config.env_steps_per_gradient_step) == (1_000, 1, 1)
+    assert (config.epsilon_start, config.epsilon_end, config.exploration_fraction) == (0.1, 0.1, 0.0)
+    assert (config.target_update_interval, config.target_tau, config.gamma, config.n_step) == (1, 1.0, 1.0, 1)
+    assert not (config.huber or config.double_dqn or config.normalize_obs or config.normalize_cost)
+    assert config.max_grad_norm == 0.0  # no clipping, as TF-Agents' default
+    assert (config.total_steps, config.eval_interval) == (50_000, 500)
+
+
+def test_paper_preset_reaches_the_paper_1_y5_optimum_with_a_bounded_loss(tmp_path):
+    # seed 0 reaches G = 14 at 3000 steps (benchmarks/bench_authors.md); 6000 leave a margin
+    result = train(
+        "paper-1-y5",
+        preset="paper",
+        steps=6_000,
+        seed=0,
+        out_dir=tmp_path,
+        progress=False,
+        bound=(14.0, True),
+    )
+    assert result.sum_aoi == 14.0
+    with open(tmp_path / "metrics.csv", newline="") as f:
+        losses = [float(row["loss"]) for row in csv.DictReader(f)]
+    learned = [loss for loss in losses if not math.isnan(loss)]
+    assert learned and max(learned) < BOUNDED_LOSS
+
+
+def test_the_huber_loss_the_preset_had_diverges_on_raw_costs(tmp_path):
+    # what the bounded-loss check above guards against: 2000 steps, 1000 gradient steps
+    config = replace(preset_config("paper", PRESETS["paper-1-y5"]), huber=True, stop_at_optimum=False)
+    train(
+        "paper-1-y5",
+        preset="paper",
+        steps=2_000,
+        seed=0,
+        out_dir=tmp_path,
+        progress=False,
+        config=config,
+        bound=(14.0, True),
+    )
+    with open(tmp_path / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[-1]["loss"]) > BOUNDED_LOSS
+    assert all(float(row["sum_aoi"]) > 14.0 for row in rows)
