@@ -17,8 +17,9 @@ the end" is the optimum for a run that reached it). Timings move with the machin
 only: scenario 1 has 153) and counts them by (shifted cost, G): the shifted cost is the authors'
 reward, the AoI after each slot's update, summed over the tau slots; G is eq. (7), the AoI before.
 
-The variants (`VARIANTS`): `paper` (the preset as it is: the plain squared error), `huber` (the
-preset before issue 14, which diverges), and `huber` with one more change each, named by it.
+The variants (`VARIANTS`): `paper` (the preset as it is: the plain squared error, TF-Agents'
+initialisation), `huber` (the preset before issue 14, which diverges), `huber` with one more
+change each, named by it, and `paper+X`: the preset with one change.
 The results and the authors' figures are in benchmarks/bench_authors.md.
 """
 
@@ -45,9 +46,10 @@ from twin.model import Model  # noqa: E402
 from twin.scenario import load_scenario  # noqa: E402
 
 # The preset's hyperparameters changed by each variant. `huber` is the preset before issue 14
-# (Huber loss); each `huber+X` adds one other difference to it, to see whether that one alone
-# mends the divergence. `--variants` picks a subset, in order.
-HUBER = {"huber": True}
+# (Huber loss, torch's initialisation); each `huber+X` adds one other difference to it, to see
+# whether that one alone mends the divergence; `paper+huber` is the preset now with Huber.
+# `--variants` picks a subset, in order.
+HUBER = {"huber": True, "init": "torch"}
 VARIANTS: dict[str, dict] = {
     "paper": {},
     "huber": HUBER,
@@ -58,6 +60,8 @@ VARIANTS: dict[str, dict] = {
     "huber+epsilon_decay": {**HUBER, "epsilon_start": 1.0, "exploration_fraction": 0.1},
     "huber+double_dqn": {**HUBER, "double_dqn": True},
     "huber+warmup_5000": {**HUBER, "learning_starts": 5_000},
+    "paper+huber": {"huber": True},
+    "paper+torch_init": {"init": "torch"},
 }
 
 

@@ -27,6 +27,9 @@ from twin.env import encode_observation, observation_space
 from twin.model import Model, State
 from twin.scenario import Scenario, load_scenario
 
+INIT_CHOICES = ("torch", "tf_agents")
+"""DQNConfig.init: torch's nn.Linear default, or TF-Agents' QNetwork's (the authors' learner)"""
+
 
 @dataclass(frozen=True)
 class DQNConfig:
@@ -72,6 +75,8 @@ class DQNConfig:
     """divide slot costs by the largest slot cost sum_m lambda_m A_max,m; the paper: raw"""
     huber: bool = True
     """Huber (smooth L1) loss instead of the squared error"""
+    init: str = "torch"
+    """initial weights: "torch" (nn.Linear's default) or "tf_agents" (TF-Agents' QNetwork's)"""
     max_grad_norm: float = 10.0
     """clip the gradient to this norm (0: no clipping)"""
     eval_interval: int = 4_000
@@ -127,8 +132,27 @@ class QNetwork(nn.Module):
         return self.layers(obs / self.obs_scale)
 
 
+def tf_agents_init_(network: QNetwork) -> None:
+    """TF-Agents' QNetwork initialisation, for costs: He truncated normal hidden kernels, zero
+    biases, output kernel uniform in +-0.03 and output bias +0.2 (their -0.2 is for rewards)."""
+    linears = [layer for layer in network.layers if isinstance(layer, nn.Linear)]
+    with torch.no_grad():
+        for layer in linears[:-1]:
+            # variance_scaling(scale 2, fan_in, truncated_normal): the std corrected for the cut at 2
+            std = (2.0 / layer.in_features) ** 0.5 / 0.87962566103423978
+            nn.init.trunc_normal_(layer.weight, std=std, a=-2 * std, b=2 * std)
+            nn.init.zeros_(layer.bias)
+        nn.init.uniform_(linears[-1].weight, -0.03, 0.03)
+        nn.init.constant_(linears[-1].bias, 0.2)
+
+
 def build_network(model: Model, config: DQNConfig) -> QNetwork:
-    return QNetwork(observation_scale(model, config.normalize_obs), model.num_actions, config.hidden_sizes)
+    network = QNetwork(observation_scale(model, config.normalize_obs), model.num_actions, config.hidden_sizes)
+    if config.init == "tf_agents":
+        tf_agents_init_(network)
+    elif config.init not in INIT_CHOICES:
+        raise ValueError(f"init {config.init!r}: expected one of {', '.join(INIT_CHOICES)}")
+    return network
 
 
 def masked_argmin(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -5,9 +5,10 @@
   copied every gradient step (tau 1.0), gamma 1, 1000 random steps first, one gradient step per
   environment step, one environment, raw observations and costs, plain DQN, no gradient clipping,
   the plain squared error (their `element_wise_squared_loss`; Huber diverges at raw cost scale,
-  benchmarks/bench_authors.md), greedy G every 500 steps as they evaluate. Its steps and replay
-  size follow the paper's scenario: 50k steps and 1e5 transitions for scenario 1, 500k and 2e6
-  for scenarios 3-4, 2M and 2e6 for scenario 5 (and any other scenario is given 500k and 2e6).
+  benchmarks/bench_authors.md), TF-Agents' initial weights (for costs), greedy G every 500 steps
+  as they evaluate. Its steps and replay size follow the paper's scenario: 50k steps and 1e5
+  transitions for scenario 1, 500k and 2e6 for scenarios 3-4, 2M and 2e6 for scenario 5 (and any
+  other scenario is given 500k and 2e6).
 - `default`: the project's, tuned to reach the optimum fastest on a 2-core CPU: 64 parallel
   episodes with one gradient step per 8 transitions, inputs and costs normalised, Double DQN,
   3-step targets that stop before exploring actions, soft target updates, Adam 3e-3. Per
@@ -42,6 +43,7 @@ PAPER = DQNConfig(
     normalize_obs=False,
     normalize_cost=False,
     huber=False,  # their element_wise_squared_loss: Huber diverges on raw costs (bench_authors.md)
+    init="tf_agents",
     max_grad_norm=0.0,
     eval_interval=500,
 )

@@ -313,6 +313,13 @@ def _grid_value(check: _Checker, where: str, name: str, value: Any, default: Any
         ):
             raise check.fail(where, "a non-empty list of layer sizes (integers >= 1)", value)
         return list(value)
+    if isinstance(default, str):  # a named choice, such as init
+        from planner.learning.dqn import INIT_CHOICES
+
+        choices = {"init": INIT_CHOICES}[name]
+        if value not in choices:
+            raise check.fail(where, f"one of {', '.join(choices)}", value)
+        return value
     if isinstance(default, int):
         minimum = 0 if name in _NON_NEGATIVE_FIELDS else 1
         return check.integer(value, where, minimum)
