@@ -44,11 +44,12 @@ def test_paper_preset_is_the_authors_learner():
 
 
 def test_paper_preset_reaches_the_paper_1_y5_optimum_with_a_bounded_loss(tmp_path):
-    # seed 2 reaches G = 14 at 2500 steps (benchmarks/bench_authors.md); 6000 leave a margin
+    # seed 2 stops at G = 14 after 2500 steps (benchmarks/bench_authors.md); the budget leaves room
+    # for another CPU's rounding (the slowest of 5 seeds needs 13000)
     result = train(
         "paper-1-y5",
         preset="paper",
-        steps=6_000,
+        steps=15_000,
         seed=2,
         out_dir=tmp_path,
         progress=False,
