@@ -15,6 +15,8 @@ from mission.geo import (
     from_e7,
     geodetic_to_cell,
     geodetic_to_enu,
+    geodetic_to_grid_m,
+    grid_m_to_geodetic,
     to_e7,
 )
 
@@ -96,12 +98,35 @@ def test_position_is_snapped_to_the_nearest_cell():
 
 def test_position_off_the_grid_is_a_clear_error():
     lat_deg, lon_deg, _ = pymap3d.enu2geodetic(-80.0, 300.0, 0.0, CMAC.lat_deg, CMAC.lon_deg, CMAC.alt_amsl_m)
-    with pytest.raises(ValueError, match=r"80\.0 m east.*outside the 11 x 11 grid of 100 m cells") as error:
+    with pytest.raises(
+        ValueError, match=r"80\.0 m along x.*outside the 11 x 11 grid of 100 m cells"
+    ) as error:
         geodetic_to_cell(lat_deg, lon_deg, 100.0, CMAC, 11)
-    assert "-80.0 m east and 300.0 m north" in str(error.value)
+    assert "-80.0 m along x and 300.0 m along y" in str(error.value)
 
 
 def test_other_origins_work():
     origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0)
     lat_deg, lon_deg = cell_to_geodetic((2, 9), 50.0, origin)
+    assert geodetic_to_cell(lat_deg, lon_deg, 50.0, origin, 10) == (2, 9)
+
+
+def test_grid_m_to_geodetic_inverts_geodetic_to_grid_m_at_any_heading():
+    for heading_deg in (0.0, 30.0, 90.0, 200.0):
+        origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0, heading_deg=heading_deg)
+        for x_m, y_m in ((0.0, 0.0), (1234.5, -67.25), (-300.0, 999.0)):
+            lat_deg, lon_deg = grid_m_to_geodetic(x_m, y_m, origin)
+            back = geodetic_to_grid_m(lat_deg, lon_deg, origin)
+            # within a millimetre: the way back takes the point at the origin's altitude, not the plane's
+            assert back == pytest.approx((x_m, y_m), abs=1e-3)
+        assert grid_m_to_geodetic(300.0, 200.0, origin) == cell_to_geodetic((3, 2), 100.0, origin)
+
+
+def test_a_heading_turns_the_grid_clockwise_from_north():
+    """Heading 90: +y points east and +x south; the cell centre is where that puts it."""
+    origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0, heading_deg=90.0)
+    lat_deg, lon_deg = cell_to_geodetic((2, 9), 50.0, origin)
+    east_m, north_m = geodetic_to_enu(lat_deg, lon_deg, origin)
+    assert (east_m, north_m) == pytest.approx((450.0, -100.0), abs=1e-3)
+    assert geodetic_to_grid_m(lat_deg, lon_deg, origin) == pytest.approx((100.0, 450.0), abs=1e-3)
     assert geodetic_to_cell(lat_deg, lon_deg, 50.0, origin, 10) == (2, 9)

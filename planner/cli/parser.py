@@ -21,6 +21,16 @@ from planner.experiments.reproduce import FIGURES as REPRODUCE_FIGURES
 from planner.learning.train_args import add_train_arguments
 
 
+def _add_wind_argument(p) -> None:
+    p.add_argument(
+        "--wind",
+        default=None,
+        metavar="SPEED,FROM_DEG[,TURB]",
+        help="simulated wind as ArduPilot SITL's SIM_WIND_SPD, SIM_WIND_DIR and SIM_WIND_TURB: "
+        "m/s, the direction it blows from in degrees, turbulence in m/s (default: still air)",
+    )
+
+
 def _add_recording_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rrd",
@@ -284,6 +294,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="answer the schedule command MAV_CMD_USER_1 UNSUPPORTED, as stock ArduPilot does",
     )
+    _add_wind_argument(p)
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set an ArduPilot parameter at start, in its own units (repeatable): "
+        "FS_GCS_ENABLE=1, BATT_FS_LOW_ACT=2, FENCE_ENABLE=1, WPNAV_SPEED=500 ...",
+    )
     p.set_defaults(func=cmd_sitl)
 
     p = sub.add_parser(
@@ -295,7 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
         "uploaded and flown in AUTO); the twin advances with the "
         "vehicle's reported position. Without --connect it flies the "
         "embedded vehicle. The grid is placed with the start cell at "
-        "the vehicle's home.",
+        "the vehicle's home, or where the scenario's geo block puts it "
+        "(then the vehicle first ferries from home to the start cell).",
     )
     p.add_argument(
         "scenario",
@@ -340,19 +360,44 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="wait this long for the vehicle's heartbeat (default 10)",
     )
+    p.add_argument(
+        "--slot-seconds",
+        type=float,
+        default=None,
+        metavar="S",
+        help="a slot's duration in mission time (guided mode): the next slot starts when the cell "
+        "is reached and the slot time is up (default: one cell at the vehicle's WPNAV_SPEED plus "
+        "the speed ramps and 2 s settling, printed at the start)",
+    )
+    p.add_argument(
+        "--max-ferry-m",
+        type=float,
+        default=2000.0,
+        metavar="M",
+        help="refuse to fly when the start cell of a scenario's geo block is further than this "
+        "from the vehicle's home (default 2000)",
+    )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
+    _add_wind_argument(p)
+    p.add_argument(
+        "--no-fence",
+        action="store_true",
+        help="do not upload the geofence (the grid plus 20 m; FENCE_TYPE = 4, FENCE_ENABLE = 1) "
+        "before arming",
+    )
     p.add_argument(
         "--json",
         action="store_true",
         help="print the summary {policy, sum_aoi, predicted_sum_aoi, late_slots, "
-        "mission_seconds, route} as JSON (progress goes to stderr)",
+        "mission_seconds, route, route_latlon, ferry_m, slot_seconds, aoi_seconds, "
+        "weighted_mean_aoi_s} as JSON (progress goes to stderr)",
     )
     _add_recording_arguments(p)
     p.set_defaults(func=cmd_fly)
 
     p = sub.add_parser(
         "plan",
-        help="write the planned mission as a QGC WPL 110 file",
+        help="write the planned mission as a QGC WPL 110, QGroundControl .plan or GeoJSON file",
         description="Plan the episode in the twin and write it as a mission that "
         "QGroundControl, Mission Planner and MAVProxy load: home, "
         "take-off, a waypoint per slot, the schedule as "
@@ -361,14 +406,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
     p.add_argument("--policy", default="auto", metavar="POLICY", help=POLICY_HELP)
     _add_plan_seconds(p)
-    p.add_argument("--out", required=True, metavar="FILE.waypoints", help="the file to write")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE",
+        help="the file to write; its extension picks the format: .waypoints (QGC WPL 110), "
+        ".plan (QGroundControl's JSON plan: mission, fence, rally points), .geojson (route, "
+        "nodes and scheduled updates for GIS tools)",
+    )
     p.add_argument(
         "--home",
         type=_home,
         default=None,
         metavar="LAT,LON,ALT",
         help="the vehicle's home, where the start cell is placed (default: ArduPilot "
-        "SITL's CMAC, -35.363261,149.165230,584)",
+        "SITL's CMAC, -35.363261,149.165230,584); a scenario's geo block places the grid instead",
     )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the policy's seed")
     p.set_defaults(func=cmd_plan)
