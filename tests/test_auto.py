@@ -1,6 +1,7 @@
 """`auto`: never fails, never worse than its candidates, never below the optimum; the local search,
 the tours, replanning off the plan, the deterministic budget, and the size and input guards."""
 
+import math
 import subprocess
 import sys
 import time
@@ -52,6 +53,27 @@ def test_a_seed_better_than_every_search_wins_and_is_named():
     auto = solve_auto(model, seconds=0.2, seeds={"given": optimum.actions})
     assert auto.sum_aoi == pytest.approx(optimum.sum_aoi)
     assert auto.candidates["given"] == pytest.approx(optimum.sum_aoi)
+
+
+def test_todays_beam_search_is_a_candidate_where_it_fits_so_auto_is_never_worse(monkeypatch):
+    import planner.search.auto as auto_module
+    from planner.search.solver import solve_beam
+
+    # auto's own beam kept to width 2 (never exhaustive here) and today's beam predicted to fit
+    monkeypatch.setattr(auto_module, "BEAM_WIDTH_START", 2)
+    monkeypatch.setattr(auto_module, "BEAM_WIDTH_MAX", 2)
+    monkeypatch.setattr(auto_module, "FULL_BEAM_SHARE_OF_LEFT", math.inf)
+    model = Model(load_scenario("paper-4-tau10"))
+    beam = solve_beam(model)
+    auto = solve_auto(model, seconds=30)
+    assert auto.candidates["beam 3000"] == pytest.approx(beam.sum_aoi)
+    assert auto.sum_aoi <= beam.sum_aoi + 1e-9
+
+
+def test_a_budget_too_small_for_todays_beam_leaves_it_out():
+    model = Model(load_scenario("paper-4-tau20"))  # today's beam: seconds here
+    auto = solve_auto(model, seconds=0.5)
+    assert "beam 3000" not in auto.candidates
 
 
 def test_the_deterministic_budget_gives_the_same_plan_twice():
@@ -116,6 +138,24 @@ def test_the_auto_policy_replans_from_a_state_off_its_plan():
     action = policy.act(off)
     assert policy.plans == 2
     assert model.why_infeasible(off, action) is None
+
+
+def test_the_time_spent_loading_candidates_comes_out_of_the_first_plans_budget(monkeypatch):
+    import planner.policies.auto as policy_module
+
+    budgets = []
+    real = policy_module.solve_auto
+    monkeypatch.setattr(
+        policy_module, "solve_auto", lambda *a, **k: budgets.append(k["seconds"]) or real(*a, **k)
+    )
+    model = Model(load_scenario("paper-4-tau10"))
+    # the budget began 0.5 s ago (a DQN loading), or 1.5 s ago (the searches keep half), or now
+    for spent_s in (0.5, 1.5, None):
+        started = None if spent_s is None else time.perf_counter() - spent_s
+        AutoPolicy(2.0, budget_started=started).reset(model)
+    assert 1.4 < budgets[0] <= 1.5
+    assert budgets[1] == pytest.approx(1.0)
+    assert 1.9 < budgets[2] <= 2.0
 
 
 # --- size and input guards -------------------------------------------------------------------------

@@ -139,12 +139,13 @@ def auto_policy(model: Model, plan_seconds: float | None, log=None):
 
     if plan_seconds is not None and not plan_seconds > 0:
         raise UsageError(f"--plan-seconds must be a number of seconds > 0, got {plan_seconds:g}")
+    budget_started = time.perf_counter()  # the DQN's load (torch: seconds) is part of the budget
     candidates = {}
     if (SHIPPED_MODELS / f"{model.scenario.name}.pt").exists():
         from planner.learning.dqn import make_dqn_policy
 
         candidates["dqn"] = make_dqn_policy("dqn", model.scenario)
-    return AutoPolicy(plan_seconds, candidates=candidates, progress=log)
+    return AutoPolicy(plan_seconds, candidates=candidates, progress=log, budget_started=budget_started)
 
 
 def plan_auto(model: Model, plan_seconds: float | None, log):

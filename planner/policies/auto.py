@@ -19,7 +19,8 @@ from twin.model import Model, State
 
 # A replan in flight holds the vehicle for this long at most: a slot lasts seconds.
 DEFAULT_REPLAN_SECONDS = 1.0
-# The searches keep at least this share of the budget, however long the candidates took.
+# The searches keep at least this share of the budget, however long the candidates took to load
+# and play (the only way `auto` overruns its budget).
 MIN_SEARCH_SHARE = 0.5
 
 
@@ -46,8 +47,12 @@ class AutoPolicy(_PlanPolicy):
         replan_seconds: float | None = DEFAULT_REPLAN_SECONDS,
         candidates: dict[str, Policy] | None = None,
         progress: Callable[[str], None] | None = None,
+        budget_started: float | None = None,
     ):
         super().__init__(self._solve_auto)
+        # perf_counter() when the budget began (before the candidates were loaded: a DQN's load
+        # counts too); the first plan from s(1) is charged from there
+        self.budget_started = budget_started
         self.seconds = seconds
         self.replan_seconds = replan_seconds
         self.candidates = dict(candidates or {})
@@ -57,6 +62,8 @@ class AutoPolicy(_PlanPolicy):
 
     def _solve_auto(self, model: Model, state: State) -> Solution:
         started = time.perf_counter()
+        if self.budget_started is not None and state == model.initial_state():
+            started, self.budget_started = self.budget_started, None
         seeds = {}
         for label, policy in self.candidates.items():
             try:

@@ -5,7 +5,9 @@ Candidates, in this order, each only improving the best so far:
    pays): `auto` never fails on a valid scenario;
 2. plans handed in (`seeds`, e.g. the shipped DQN's, played by the policy layer above);
 3. cyclic tours of the nodes, scheduled by the DP (`planner.search.tours`), shortest first;
-4. the beam search, widths doubling while its share of the budget lasts;
+4. the beam search, widths doubling while its share of the budget lasts; then `solve_beam` itself
+   (width 3000, both rankings, unpruned) where its time, predicted from those passes, fits what is
+   left: there `auto` is never worse than `planner solve --method beam`;
 5. the exact search, pruned by the best G so far: where it ends in budget, the plan is optimal;
 6. local search around the best plan (`planner.search.local`) for the rest of the budget, and the
    exact search again (pruned by the better G) if the local search ends with a second or more left.
@@ -26,7 +28,16 @@ import numpy as np
 from planner.search.bounds import LowerBound, _Expired, cost_units
 from planner.search.local import improve
 from planner.search.rows import RowBound
-from planner.search.solver import Solution, SolverTimeout, _Search, _sum_aoi_from, _trivial, solve_exact
+from planner.search.solver import (
+    DEFAULT_BEAM_WIDTH,
+    Solution,
+    SolverTimeout,
+    _Search,
+    _sum_aoi_from,
+    _trivial,
+    solve_beam,
+    solve_exact,
+)
 from planner.search.tours import tour_moves, tour_seeds
 from twin.model import Model, State
 
@@ -41,6 +52,9 @@ BEAM_WIDTH_START, BEAM_WIDTH_MAX = 50, 3200
 EXACT_MAX_NODES = 4
 EXACT_MAX_SLOTS = 40
 EXACT_RETRY_MIN_S = 1.0  # budget left after the local search worth a second exact search
+# `solve_beam` runs only where its predicted time is at most this share of the budget left: the
+# prediction scales auto's widest pass linearly in width, and its bound's dual costs are extra.
+FULL_BEAM_SHARE_OF_LEFT = 0.5
 # The deterministic budget (seconds=None): the widest beam, exact and local-search states.
 FIXED_BEAM_WIDTH = 800
 FIXED_EXACT_STATES = 1_000_000
@@ -147,8 +161,9 @@ def solve_auto(
     # neither ranking wins everywhere (field-15x15: rank 632, dual nothing below the tours' 690)
     beam_deadline = until(BEAM_SHARE)
     rankings = [_RankOnly(bound), bound] if bound.duals else [bound]
-    width, widest = BEAM_WIDTH_START, None
+    width, widest, widest_s = BEAM_WIDTH_START, None, math.inf
     while width <= (FIXED_BEAM_WIDTH if seconds is None else BEAM_WIDTH_MAX):
+        pass_started = time.perf_counter()
         try:
             for ranking in rankings:
                 # pruned by the best G: an exhaustive pass that finds nothing better proves it optimal
@@ -160,9 +175,22 @@ def solve_auto(
                     return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
         except _Expired:
             break
-        widest = width
+        widest, widest_s = width, time.perf_counter() - pass_started
         width *= 2
     say(f"   beam: widest whole pass {widest} states per slot")
+    # today's beam search itself, unpruned (pruning would change which states it keeps), so that
+    # auto is never worse than `planner solve --method beam` wherever that fits the budget
+    if deadline is not None and widest is not None:
+        predicted_s, left_s = widest_s * DEFAULT_BEAM_WIDTH / widest, deadline - time.perf_counter()
+        if predicted_s <= FULL_BEAM_SHARE_OF_LEFT * left_s:
+            try:
+                offer(f"beam {DEFAULT_BEAM_WIDTH}", solve_beam(model, state, time_limit_s=left_s).actions)
+            except SolverTimeout:
+                say(f"   beam {DEFAULT_BEAM_WIDTH}: ran past the budget (predicted {predicted_s:.1f} s)")
+        else:
+            say(
+                f"   beam {DEFAULT_BEAM_WIDTH}: left out (predicted {predicted_s:.1f} s, {left_s:.1f} s left)"
+            )
     # 5. the exact search, pruned by the best G so far
     exact_ok = model.num_nodes <= EXACT_MAX_NODES and model.tau - state.slot < EXACT_MAX_SLOTS
     if exact_ok:
