@@ -2,7 +2,8 @@
 beam search and the DQN of docs/figures.
 
 Run: .venv/bin/python benchmarks/bench_auto.py [--plan-seconds S] [--only NAME ...]
-Prints, one line per instance: auto's G, which candidate won, its seconds; the figures' DQN and
+Prints, one line per instance: auto's G, which candidate won, its seconds (the shipped DQN's load
+included), the shipped DQN's own G where there is one; the figures' DQN and
 bound (the beam search's G, or the exact optimum where the bound method is exact) beside it, the
 better of the two, and whether auto is at least as good (>=) or strictly better (>). Times are
 wall clock on whatever else the machine is running: `uptime` is printed first.
@@ -56,7 +57,12 @@ def main() -> None:
         policy.reset(model)
         auto = policy.last
         seconds = time.perf_counter() - started
-        line = f"{name:<28} auto G = {auto.sum_aoi:8.2f} in {seconds:5.1f} s by {auto.solution.method:<26}"
+        # seconds: the whole policy, the shipped DQN's load included; its own G where there is one
+        shipped = auto.candidates.get("dqn")
+        line = (
+            f"{name:<28} auto G = {auto.sum_aoi:8.2f} in {seconds:5.1f} s by {auto.solution.method:<30}"
+            f" shipped DQN {'-' if shipped is None else f'{shipped:.2f}':>8}"
+        )
         if name in known:
             k = known[name]
             best = min(k["dqn"], k["bound"])

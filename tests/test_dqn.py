@@ -291,10 +291,20 @@ def test_shipped_models_are_small_files():
 def test_scenario_without_a_shipped_model_is_refused_naming_the_shipped_ones():
     with pytest.raises(
         CheckpointError,
-        match="no shipped DQN model for scenario 'paper-5-k0' "
+        match="no shipped DQN model for scenario 'mine' "
         r"\(shipped: paper-1-y10, paper-1-y5, .*paper-2",
     ):
-        make_dqn_policy("dqn", PRESETS["paper-5-k0"])
+        make_dqn_policy("dqn", replace(PRESETS["paper-5-k0"], name="mine"))
+
+
+def test_each_shipped_model_of_scenarios_3_to_5_plays_the_g_it_was_shipped_with():
+    shipped = sorted(p for p in SHIPPED_DIR.glob("paper-[345]-*.pt"))
+    assert shipped
+    for path in shipped:
+        scenario = PRESETS[path.stem]
+        metadata = json.loads(path.with_suffix(".json").read_text())
+        g = run_episode(Model(scenario), make_dqn_policy("dqn", scenario))[0]
+        assert g == pytest.approx(metadata["sum_aoi"]), path.name
 
 
 def push_steps(window: NStepWindow, steps) -> tuple | None:
