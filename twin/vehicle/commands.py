@@ -21,14 +21,16 @@ from twin.vehicle.conventions import (
     FORCE_ARM_DISARM,
     GUIDED,
     LAND,
-    LAT_E7_MAX,
-    LON_E7_MAX,
     POSITION_IGNORED,
     RTL,
     USER_TAKEOFF_MODES,
 )
 from twin.vehicle.executor import ExecutorMixin
 from twin.vehicle.state import _Leg
+from twin.vehicle.validate import UINT32_MAX, denied_params, finite_in, position_ok
+
+# Commands that read or change the stored mission: rejected while an upload replaces it.
+MISSION_CHANGING_COMMANDS = frozenset({mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT})
 
 
 class CommandsMixin(ExecutorMixin):
@@ -122,13 +124,19 @@ class CommandsMixin(ExecutorMixin):
 
     def _command(self, command: int, p: tuple[float, ...], followup: list[Callable[[], None]]) -> int:
         accepted, failed = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
+        if denied_params(command, p) is not None:
+            return mavlink.MAV_RESULT_DENIED
+        if command in MISSION_CHANGING_COMMANDS and self._upload is not None:
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # the mission is being replaced
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             ok = int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and self._set_mode(int(p[1]))
             return accepted if ok else failed
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            forced = round(p[1]) == FORCE_ARM_DISARM
-            if round(p[0]) == 1:
+            forced = p[1] == FORCE_ARM_DISARM
+            if p[0] == 1:
                 return self._arm(forced)
+            if p[0] != 0:
+                return mavlink.MAV_RESULT_DENIED  # neither arm (1) nor disarm (0)
             if self._armed and not self._landed and not forced:
                 return failed  # no disarming in flight from a GCS without force
             if self._armed:
@@ -176,10 +184,12 @@ class CommandsMixin(ExecutorMixin):
 
     def _reposition(self, msg) -> int:
         """GCS_MAVLINK_Copter::handle_command_int_do_reposition."""
+        if not finite_in(msg.param2, 0, UINT32_MAX):
+            return mavlink.MAV_RESULT_DENIED  # the flags are a bitmask
         change_mode = int(msg.param2) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         if self._mode != GUIDED and not change_mode:
             return mavlink.MAV_RESULT_DENIED
-        if abs(msg.x) > LAT_E7_MAX or abs(msg.y) > LON_E7_MAX:
+        if not position_ok(msg.x, msg.y, msg.z):
             return mavlink.MAV_RESULT_DENIED
         target = self._resolve(msg.frame, msg.x, msg.y, msg.z)
         if target is None:
@@ -194,6 +204,8 @@ class CommandsMixin(ExecutorMixin):
         """SET_POSITION_TARGET_GLOBAL_INT: position targets in GUIDED, unacknowledged as in ArduPilot."""
         if self._mode != GUIDED or self._landed or msg.type_mask & POSITION_IGNORED:
             return
+        if not position_ok(msg.lat_int, msg.lon_int, msg.alt):
+            return  # no ack for this message: a bad target is ignored
         target = self._resolve(msg.coordinate_frame, msg.lat_int, msg.lon_int, msg.alt)
         if target is not None:
             self._legs = [_Leg(target)]

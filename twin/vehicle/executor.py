@@ -9,6 +9,8 @@ passed to `on_schedule` and announced as the STATUSTEXT `SCHEDULE_TEXT`.
 
 from __future__ import annotations
 
+import math
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from twin.vehicle.conventions import ABSOLUTE_ALT_FRAMES, NAV_COMMANDS, SCHEDULE_TEXT
@@ -117,10 +119,10 @@ class ExecutorMixin(TelemetryMixin, FlightMixin):
             self._hold()
 
     def _run_do(self, item: MissionItem) -> None:
-        if item.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and item.param2 > 0.0:
+        if item.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and 0.0 < item.param2 < math.inf:
             self._speed_m_s = item.param2
-        elif item.command == mavlink.MAV_CMD_DO_SEND_SCRIPT_MESSAGE:
-            self._schedule(int(item.param1), round(item.param2))
+        elif item.command == mavlink.MAV_CMD_DO_SEND_SCRIPT_MESSAGE and math.isfinite(item.param2):
+            self._schedule(int(item.param1), round(item.param2))  # a NaN slot schedules nothing
 
     def _schedule(self, node: int, slot: int) -> None:
         event = ScheduleEvent(self._time_s, node, slot, self._position())

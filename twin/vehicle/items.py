@@ -50,7 +50,10 @@ def _stored_uint(value: float, bits: int) -> int:
     """A float parameter as AP_Mission keeps it in an unsigned field: truncated, clamped."""
     if math.isnan(value):
         return 0
-    return min(max(int(value), 0), (1 << bits) - 1)
+    highest = (1 << bits) - 1
+    if math.isinf(value):
+        return highest if value > 0 else 0
+    return min(max(int(value), 0), highest)
 
 
 def _stored_alt_m(z: float) -> float:
