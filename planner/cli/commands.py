@@ -162,8 +162,9 @@ def cmd_eval(args) -> int:
 
 
 def cmd_sitl(args) -> int:
-    from twin.vehicle import run_vehicle
+    from twin.vehicle import parse_fault, run_vehicle
 
+    faults = [parse_fault(spec, args.fault_text) for spec in args.fault]
     if args.scenario:
         scenario = load_scenario(args.scenario)
         print(
@@ -172,7 +173,11 @@ def cmd_sitl(args) -> int:
             f"{list(scenario.start)} at this vehicle's home"
         )
     run_vehicle(
-        args.listen, args.speedup, prearm_failure=args.prearm_failure, schedule_supported=not args.no_schedule
+        args.listen,
+        args.speedup,
+        prearm_failure=args.prearm_failure,
+        schedule_supported=not args.no_schedule,
+        faults=faults,
     )
     return 0
 

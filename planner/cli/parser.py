@@ -264,6 +264,22 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="answer the schedule command MAV_CMD_USER_1 UNSUPPORTED, as stock ArduPilot does",
     )
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND[:ARG]@SECONDS",
+        help="misbehave on purpose, SECONDS of simulated time after take-off (repeatable): "
+        "mode:NAME (switch to LOITER, STABILIZE, RTL, ... as a pilot or failsafe would), "
+        "position-nan, position-jump[:METRES] (default 5000), position-freeze, reboot, "
+        "mission-clear, mission-replace (as another ground station would)",
+    )
+    p.add_argument(
+        "--fault-text",
+        default=None,
+        metavar="TEXT",
+        help="send this STATUSTEXT just before each fault, as a failsafe announces itself",
+    )
     p.set_defaults(func=cmd_sitl)
 
     p = sub.add_parser(

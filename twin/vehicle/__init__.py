@@ -58,6 +58,10 @@ The package, one concept a module (`EmbeddedVehicle` is composed from the mixins
     mission      `MissionMixin`: the mission protocol (upload, download, clear, set current).
     commands     `CommandsMixin`: COMMAND_LONG/COMMAND_INT/SET_MODE/position targets, arming,
                  mode changes.
+    validate     the parameter checks that answer a hostile command DENIED before it runs.
+    faults       `FaultsMixin` and `parse_fault`: faults injected on purpose (a mode switched by
+                 someone else, a NaN, jumping or frozen position, a reboot, a mission cleared or
+                 replaced), to test a ground station.
     vehicle      `EmbeddedVehicle` (life cycle, the thread's loop, receive and dispatch, the
                  physics step) and `run_vehicle`.
 The names below are re-exported here. The constants are read where they are used: a test that
@@ -111,6 +115,7 @@ from twin.vehicle.conventions import (
     TICK_WALL_S,
     USER_TAKEOFF_MODES,
 )
+from twin.vehicle.faults import FAULT_KINDS, Fault, parse_fault
 from twin.vehicle.items import MissionItem, mission_item_from_float, stored_mission_item
 from twin.vehicle.kinematics import Limits, PointMass
 from twin.vehicle.link import VehicleError
@@ -119,6 +124,7 @@ from twin.vehicle.vehicle import EmbeddedVehicle, run_vehicle
 
 __all__ = [
     "ABSOLUTE_ALT_FRAMES",
+    "FAULT_KINDS",
     "ARMABLE_MODES",
     "AUTO",
     "BRAKE",
@@ -162,6 +168,7 @@ __all__ = [
     "USER_TAKEOFF_MODES",
     "Battery",
     "EmbeddedVehicle",
+    "Fault",
     "GeoPoint",
     "Limits",
     "MissionItem",
@@ -170,6 +177,7 @@ __all__ = [
     "VehicleError",
     "VehicleSnapshot",
     "mission_item_from_float",
+    "parse_fault",
     "run_vehicle",
     "stored_mission_item",
 ]

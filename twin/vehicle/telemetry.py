@@ -97,7 +97,7 @@ class TelemetryMixin(_VehicleBase):
     def _send_position(self) -> None:
         body = self._body
         lat_deg, lon_deg = self._geo(body.east_m, body.north_m)
-        self._mav.global_position_int_send(
+        fields = (
             int(self._time_s * 1000.0),
             round(lat_deg * 1e7),
             round(lon_deg * 1e7),
@@ -108,6 +108,11 @@ class TelemetryMixin(_VehicleBase):
             round(-body.v_up_m_s * 100.0),
             round(self._heading_deg * 100.0) % 36000,
         )
+        self._mav.global_position_int_send(*self._reported_position(fields))
+
+    def _reported_position(self, fields: tuple) -> tuple:
+        """GLOBAL_POSITION_INT's fields as they go out; `faults.FaultsMixin` corrupts them on purpose."""
+        return fields
 
     def _battery_numbers(self) -> tuple[int, int, int, int]:
         """(voltage mV, current cA, consumed mAh, remaining %)."""

@@ -15,7 +15,7 @@ import select
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Self, TextIO
 
 from pymavlink import mavutil
@@ -37,6 +37,7 @@ from twin.vehicle.conventions import (
     TICK_WALL_S,
 )
 from twin.vehicle.executor import ExecutorMixin
+from twin.vehicle.faults import Fault, FaultsMixin
 from twin.vehicle.flight import FlightMixin
 from twin.vehicle.kinematics import Limits, PointMass
 from twin.vehicle.link import VehicleError, _Link, _parse_url
@@ -47,7 +48,9 @@ from twin.vehicle.telemetry import TelemetryMixin
 log = logging.getLogger(__name__)
 
 
-class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin, FlightMixin, _VehicleBase):
+class EmbeddedVehicle(
+    FaultsMixin, CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin, FlightMixin, _VehicleBase
+):
     """A simulated ArduCopter on one MAVLink link (see `twin.vehicle`'s docstring for the conventions).
 
     `start()` opens the link and starts the vehicle's thread; `stop()` ends it; the vehicle is also
@@ -58,7 +61,8 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
     `disarm_delay_s` (DISARM_DELAY, simulated seconds; 0 never) disarms a vehicle left armed on the
     ground, but never sooner than `disarm_min_wall_s` of wall time: a ground station whose lost
     acknowledgement costs a 1.5 s retry can still take off at a high speed-up. `on_schedule` is
-    called on the vehicle's thread for every schedule command executed.
+    called on the vehicle's thread for every schedule command executed. `faults` are injected
+    on purpose (`twin.vehicle.faults`), to test a ground station.
     """
 
     def __init__(
@@ -82,6 +86,7 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
         max_rate_hz: float = 50.0,
         system_id: int = 1,
         on_schedule: Callable[[ScheduleEvent], None] | None = None,
+        faults: Sequence[Fault] = (),
     ):
         _parse_url(listen_url)
         positive = {
@@ -147,6 +152,7 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
 
         self._streams = {message_id: _Stream(hz) for message_id, hz in STREAM_DEFAULT_HZ.items()}
         self._handlers = self._message_handlers()
+        self._init_faults(list(faults))
 
     @property
     def port(self) -> int:
@@ -261,6 +267,8 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
         if kind == "BAD_DATA":
             self.bad_packets += 1
             return
+        if self._silent:
+            return  # rebooting (an injected fault): nobody is listening
         if getattr(msg, "target_system", 0) not in (0, self.system_id):
             return
         handler = self._handlers.get(kind)
@@ -314,6 +322,7 @@ class EmbeddedVehicle(CommandsMixin, MissionMixin, ExecutorMixin, TelemetryMixin
             and waited_wall_s >= self.disarm_min_wall_s
         ):
             self._disarm()  # DISARM_DELAY: armed on the ground without taking off
+        self._faults_tick()
 
 
 def run_vehicle(
