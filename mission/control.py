@@ -475,11 +475,21 @@ class GroundLink:
         """Take off to `alt_m` above home (GUIDED, armed)."""
         self.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, "takeoff", param7=alt_m)
 
-    def reposition(self, lat_deg: float, lon_deg: float, alt_m: float, speed_m_s: float = -1.0) -> None:
+    def reposition(
+        self,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float,
+        speed_m_s: float = -1.0,
+        *,
+        change_mode: bool = True,
+    ) -> None:
         """Fly to a position at `alt_m` above home now, at `speed_m_s` (-1: the vehicle's default).
 
-        MAV_CMD_DO_REPOSITION; a vehicle that answers UNSUPPORTED or DENIED gets, from then on,
-        SET_POSITION_TARGET_GLOBAL_INT (position only, not acknowledged, and at its own speed).
+        MAV_CMD_DO_REPOSITION, with the CHANGE_MODE flag (switch to GUIDED) unless `change_mode` is
+        False: then a vehicle out of GUIDED refuses it and stays in its mode. A vehicle that answers
+        UNSUPPORTED or DENIED gets, from then on, SET_POSITION_TARGET_GLOBAL_INT (position only, not
+        acknowledged, and at its own speed).
         """
         lat_e7, lon_e7 = to_e7(lat_deg), to_e7(lon_deg)
         if not self._reposition_by_target:
@@ -494,7 +504,7 @@ class GroundLink:
                     0,
                     0,
                     speed_m_s,
-                    mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE,
+                    mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE if change_mode else 0,
                     0.0,
                     math.nan,
                     lat_e7,

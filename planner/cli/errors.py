@@ -41,5 +41,6 @@ def _flight_errors() -> tuple[type[BaseException], ...]:
     from mission.control import CommandRefused, LinkError
     from mission.protocol import MissionError
     from planner.flight.fly import FlightError
+    from planner.flight.watchdog import VehicleFault
 
-    return (LinkError, CommandRefused, MissionError, FlightError)
+    return (LinkError, CommandRefused, MissionError, FlightError, VehicleFault)

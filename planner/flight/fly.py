@@ -21,6 +21,7 @@ from mission.geo import GeoOrigin, cell_to_enu, cell_to_geodetic, geodetic_to_en
 from mission.items import waypoint_slots
 from mission.protocol import upload_mission
 from planner.flight.plan import grid_origin, plan_mission
+from planner.flight.watchdog import VehicleFault, Watchdog
 from planner.policies.base import Policy, run_episode
 from twin.model import MOVE_DELTAS, MOVES, Model, State
 
@@ -30,6 +31,9 @@ ARM_ATTEMPTS = 5
 # A flight outlives a lost ack: 10 retries fail one command in 10^5 at 20% loss each way, 5 in 500.
 FLIGHT_COMMAND_RETRIES = 10
 CLIMB_CHECK_S = 3.0  # vehicle seconds to see a climb after an ambiguous take-off refusal
+HOLD_MODE = "BRAKE"  # where the vehicle waits when its position cannot be trusted
+HOLD_S = 10.0  # vehicle seconds it holds there before the planner lands it
+HOLD_MIN_WALL_S = 1.0
 
 
 class FlightError(Exception):
@@ -126,6 +130,7 @@ class Flight:
         self.schedule_supported = True
         self._position_msg = None
         self._origin: GeoOrigin | None = None
+        self.watchdog = Watchdog(link, note=self._note)
 
     # --- geometry -----------------------------------------------------------------------------
     @property
@@ -175,9 +180,11 @@ class Flight:
         last = None if self._position_msg is None else self._enu_of(self._position_msg)
         with self.link.inbox(("GLOBAL_POSITION_INT",)) as box:
             while time.monotonic() < wall_deadline:
+                self.watchdog.check()
                 msg = box.get(0.5)
                 if msg is None or msg.get_srcSystem() != self.link.target_system:
                     continue
+                self.watchdog.position(msg)  # nothing is computed from a report it refuses
                 self._position_msg = msg
                 self.clock.update(msg.time_boot_ms)
                 start_ms = msg.time_boot_ms if start_ms is None else start_ms
@@ -197,6 +204,11 @@ class Flight:
         battery = self.link.telemetry().battery
         return None if battery is None or battery.remaining_pct is None else float(battery.remaining_pct)
 
+    def _note(self, text: str) -> None:
+        """A line for the user and an event in the recording (the watchdog's reports)."""
+        self.log(text)
+        self._event(text.strip(), level="WARN")
+
     def _event(self, text: str, level: str = "INFO") -> None:
         if self.recorder is not None:
             self.recorder.log_event(text, level=level, mission_time_s=self.clock.seconds)
@@ -212,6 +224,7 @@ class Flight:
 
     def _arm(self) -> None:
         self.log("-- GUIDED, arming")
+        self.watchdog.expect_mode("GUIDED")
         self.link.set_mode("GUIDED")
         self.link.arm()
         self._event("armed in GUIDED")
@@ -253,10 +266,12 @@ class Flight:
         )
         if not reached:
             raise FlightError(f"take-off: the vehicle did not reach {height_m:g} m")
+        self.watchdog.airborne = True
         self._event(f"took off to {height_m:g} m")
 
     def _land(self) -> None:
         self.log("-- Landing at the final cell")
+        self.watchdog.expect_mode("LAND")
         self.link.land()
         self._event("landing")
 
@@ -294,10 +309,13 @@ class Flight:
             action = self.policy.act(state)
             move, node = model.decode_action(action)
             planned = model.cell_of(model.next_cell[model.cell_index(state.cell), move])
+            self.watchdog.slot = n
+            self.watchdog.check()  # the last look before commanding: is the vehicle still ours?
             if node:
                 self._schedule(node, n)
             lat, lon = cell_to_geodetic(planned, self.scenario.cell_size_m, self.origin)
-            self.link.reposition(lat, lon, self.scenario.height_m)
+            # never with CHANGE_MODE: a vehicle someone else switched out of GUIDED stays so
+            self.link.reposition(lat, lon, self.scenario.height_m, change_mode=False)
             enu, reached = self._wait_position(
                 lambda enu, elapsed: (
                     elapsed >= opts.slot_min_s
@@ -378,6 +396,7 @@ class Flight:
         route, schedule, items, arrival = mission.route, mission.schedule, mission.items, mission.slots
         self.log(f"-- Uploading the mission: {len(items)} items for {arrival} slots")
         upload_mission(self.link, items, self.link.target_system, self.link.target_component)
+        self.watchdog.expect_mission(len(items) - 1)  # MISSION_CURRENT.total leaves HOME out
         self._event(f"mission uploaded ({len(items)} items)")
         seq_to_slot = waypoint_slots(items)
         slot_to_seq = {slot: seq for seq, slot in seq_to_slot.items()}
@@ -386,6 +405,7 @@ class Flight:
         state, states, slots, late, total = model.initial_state(), [model.initial_state()], [], [], 0.0
         with self.link.inbox(("MISSION_ITEM_REACHED", "MISSION_CURRENT", "GLOBAL_POSITION_INT")) as box:
             for n in range(1, arrival + 1):
+                self.watchdog.slot = n
                 target_seq = slot_to_seq.get(n + 1)
                 enu, reached = self._follow_reached(box, target_seq, route[n])
                 flown = self._cell_of_enu(enu[0], enu[1])
@@ -426,9 +446,12 @@ class Flight:
         return self._summary(states, slots, late, predicted)
 
     def _start_auto(self) -> None:
+        self.watchdog.expect_mode("AUTO")
         self.link.set_mode("AUTO")
         _, moving = self._wait_position(lambda enu, _: enu[2] > TAKEOFF_TOLERANCE_M, timeout_s=30.0)
-        if not moving:
+        if moving:
+            self.watchdog.airborne = True
+        else:
             telemetry = self.link.telemetry()
             if not telemetry.armed:
                 raise CommandRefused(
@@ -449,10 +472,12 @@ class Flight:
         wall_deadline = time.monotonic() + self._wall_timeout_s(opts.slot_timeout_s)
         enu = None if self._position_msg is None else self._enu_of(self._position_msg)
         while time.monotonic() < wall_deadline:
+            self.watchdog.check()
             msg = box.get(0.5)
             if msg is None or msg.get_srcSystem() != self.link.target_system:
                 continue
             if msg.get_type() == "GLOBAL_POSITION_INT":
+                self.watchdog.position(msg)
                 self._position_msg = msg
                 self.clock.update(msg.time_boot_ms)
                 start_ms = msg.time_boot_ms if start_ms is None else start_ms
@@ -504,18 +529,26 @@ class Flight:
             self._event(f"policy {self.policy.name} predicts G = {predicted:.6g}")
         airborne = False
         try:
-            self._prepare()
-            if self.options.mode == "mission":
-                airborne = True
-                summary = self._fly_mission(predicted, plan)
-            else:
-                self._take_off()
-                airborne = True
-                summary = self._fly_guided(predicted)
-            if self.options.mode == "guided":
-                self._land()
-            else:
-                self.log("-- Landing: the mission's last item")
+            with self.watchdog:
+                self._prepare()
+                if self.options.mode == "mission":
+                    airborne = True
+                    summary = self._fly_mission(predicted, plan)
+                else:
+                    self._take_off()
+                    airborne = True
+                    summary = self._fly_guided(predicted)
+                if self.options.mode == "guided":
+                    self._land()
+                else:
+                    self.log("-- Landing: the mission's last item")
+        except VehicleFault as fault:
+            self._event(f"flight stopped: {fault}", level="ERROR")
+            if fault.hands_off:
+                self.log(f"-- Stopped: {fault.kind}; the planner sends the vehicle no more commands")
+            elif airborne:
+                self._hold_then_land(fault)
+            raise
         except BaseException as exc:
             self._event(f"flight stopped: {exc or type(exc).__name__}", level="ERROR")
             if airborne or self.link.telemetry().armed:
@@ -524,6 +557,22 @@ class Flight:
         if self.recorder is not None:
             self.recorder.log_event(f"flown G = {summary.sum_aoi:.6g}, predicted {predicted:.6g}")
         return summary
+
+    def _hold_then_land(self, fault: VehicleFault) -> None:
+        """Bad telemetry: hold in HOLD_MODE for HOLD_S, then land where it is; a takeover meanwhile wins."""
+        self.log(f"-- {fault}: holding in {HOLD_MODE} for {HOLD_S:g} s, then landing")
+        with self.watchdog:
+            self.watchdog.expect_mode(HOLD_MODE)
+            try:
+                self.link.set_mode(HOLD_MODE)
+            except (LinkError, CommandRefused) as exc:
+                self.log(f"   could not switch the vehicle to {HOLD_MODE}: {exc}")
+            deadline = time.monotonic() + max(HOLD_S / self.options.speedup_hint, HOLD_MIN_WALL_S)
+            while time.monotonic() < deadline:
+                self.watchdog.check()  # a pilot who takes over now keeps the vehicle
+                time.sleep(0.05)
+            self.watchdog.expect_mode("LAND")
+            self._emergency_land()
 
     def _emergency_land(self) -> None:
         self.log("-- Stopping: telling the vehicle to land")

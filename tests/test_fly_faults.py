@@ -1,0 +1,161 @@
+"""`planner fly` against a misbehaving vehicle: faults injected into the embedded vehicle, over real UDP.
+
+The planner always runs in its own process; the vehicle is `planner sitl --fault` in another one,
+or an `EmbeddedVehicle(faults=...)` in the test's process where the test reads the vehicle's true
+state (where it was when the fault fired, where it ended). Faults fire at a simulated time after
+take-off: with paper-2 (a 100 m climb, then 100 m legs at 10 m/s) 60 s falls in slot 2.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import time
+
+import pymap3d
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from test_fly import PLANNER, SPEEDUP, start_sitl, stop
+from test_recorder import events, scalars
+from test_vehicle import Ground
+
+from twin.vehicle import CMAC_ORIGIN, MODE_NUMBERS, EmbeddedVehicle, parse_fault
+
+FAULT_AT_S = 60.0
+
+
+def fly(url: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    port = url.rsplit(":", 1)[1]
+    return subprocess.run(
+        PLANNER
+        + ["fly", "paper-2", "--twin", "--policy", "exact", "--speedup", SPEEDUP]
+        + ["--connect", f"udpout:127.0.0.1:{port}", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+def vehicle_with(spec: str) -> EmbeddedVehicle:
+    return EmbeddedVehicle("udp:127.0.0.1:0", speedup=float(SPEEDUP), faults=[parse_fault(spec)])
+
+
+def last_line(result: subprocess.CompletedProcess) -> str:
+    return result.stderr.strip().splitlines()[-1]
+
+
+def progress_slots(result: subprocess.CompletedProcess) -> list[int]:
+    """The slots the planner reported as flown (its "slot  n/16" lines)."""
+    return [
+        int(line.split()[1].split("/")[0]) for line in result.stdout.splitlines() if line.startswith("slot ")
+    ]
+
+
+def heartbeat_of(url: str):
+    """A raw ground station's look at the vehicle after the planner has gone."""
+    ground = Ground(url)
+    try:
+        return ground.expect("HEARTBEAT", timeout_s=5.0)
+    finally:
+        ground.close()
+
+
+def ground_distance_m(a, b) -> float:
+    a_e, a_n, _ = pymap3d.geodetic2enu(a.lat_deg, a.lon_deg, CMAC_ORIGIN[2], *CMAC_ORIGIN)
+    b_e, b_n, _ = pymap3d.geodetic2enu(b.lat_deg, b.lon_deg, CMAC_ORIGIN[2], *CMAC_ORIGIN)
+    return math.hypot(a_e - b_e, a_n - b_n)
+
+
+@pytest.mark.parametrize("mode, text", [("LOITER", None), ("STABILIZE", None), ("RTL", "Battery Failsafe")])
+def test_a_pilot_takeover_stops_the_planner_which_never_switches_back(mode, text, tmp_path):
+    extra = ["--fault", f"mode:{mode}@{FAULT_AT_S:g}"] + (["--fault-text", text] if text else [])
+    proc, url = start_sitl("udp:127.0.0.1:0", *extra)
+    rrd = tmp_path / "flight.rrd"
+    try:
+        result = fly(url, "--rrd", str(rrd))
+        after = heartbeat_of(url)  # the planner has exited: is the vehicle still where the pilot put it?
+    finally:
+        stop(proc)
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    line = last_line(result)
+    slot = int(line.split("slot ")[1].split(":")[0])
+    assert line.startswith(f"planner: flight failed: slot {slot}: the vehicle switched to {mode}")
+    assert "not by the planner" in line
+    if text:
+        assert f'after the vehicle said "{text}"' in line
+    assert "telling the vehicle to land" not in result.stdout
+    assert after.custom_mode == MODE_NUMBERS[mode]
+    flown = progress_slots(result)
+    assert flown == list(range(1, slot))
+    assert [t for t, _ in scalars(rrd, "aoi/node_1")] == flown  # every slot flown is recorded
+    assert any(f"flight stopped: slot {slot}: the vehicle switched to {mode}" in e for _, e in events(rrd))
+
+
+def test_a_takeover_during_a_mission_mode_flight_leaves_the_vehicle_to_the_pilot():
+    with vehicle_with(f"mode:LOITER@{FAULT_AT_S:g}") as vehicle:
+        result = fly(vehicle.url, "--mode", "mission")
+        assert vehicle.snapshot().mode == "LOITER"
+    assert result.returncode == 1, result.stderr
+    assert "the vehicle switched to LOITER, not by the planner (which flew it in AUTO)" in last_line(result)
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    "spec, says",
+    [
+        ("position-nan", "the vehicle reports no valid position (lat 2147483647, lon 2147483647"),
+        ("position-jump:5000", "the reported position jumped 5.0 km"),
+        ("position-freeze", "the reported position froze: unchanged for 2."),
+    ],
+)
+def test_bad_telemetry_in_flight_holds_then_lands_without_flying_on_it(spec, says):
+    with vehicle_with(f"{spec}@{FAULT_AT_S:g}") as vehicle:
+        result = fly(vehicle.url)
+        deadline = time.monotonic() + 30
+        while not vehicle.snapshot().landed and time.monotonic() < deadline:
+            time.sleep(0.05)
+        end = vehicle.snapshot()
+        (_, _, at_fault), *_ = vehicle.faults_fired
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    line = last_line(result)
+    assert says in line, line
+    assert "holding in BRAKE for 10 s, then landing" in result.stdout
+    assert "-- Stopping: telling the vehicle to land" in result.stdout
+    assert end.mode == "LAND" and end.landed
+    # braked and landed where the fault found it: no reposition towards a cell computed from bad data
+    assert ground_distance_m(end.position, at_fault) < 50.0
+
+
+def test_a_reboot_in_flight_is_reported_and_the_planner_commands_nothing_more():
+    proc, url = start_sitl("udp:127.0.0.1:0", "--fault", f"reboot@{FAULT_AT_S:g}")
+    try:
+        result = fly(url)
+        after = heartbeat_of(url)
+    finally:
+        stop(proc)
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    assert "no heartbeat for 3." in result.stdout and "the heartbeat is back after" in result.stdout
+    line = last_line(result)
+    assert "the vehicle rebooted (its boot time went from" in line and "it is disarmed" in line
+    assert "telling the vehicle to land" not in result.stdout
+    assert after.custom_mode == MODE_NUMBERS["STABILIZE"]
+    assert not after.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+@pytest.mark.parametrize("spec, now", [("mission-clear", "no mission"), ("mission-replace", "2 items")])
+def test_a_mission_changed_by_another_ground_station_stops_the_planner(spec, now):
+    with vehicle_with(f"{spec}@{FAULT_AT_S:g}") as vehicle:
+        result = fly(vehicle.url, "--mode", "mission")
+        end = vehicle.snapshot()
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    line = last_line(result)
+    assert f"the vehicle's mission changed under the planner: {now}, not the 20 uploaded" in line, line
+    assert "telling the vehicle to land" not in result.stdout
+    assert end.mode == "AUTO"  # the other ground station's mission goes on: the planner did not interfere
+    assert end.mission_count == (1 if spec == "mission-clear" else 3)
