@@ -23,6 +23,7 @@ from test_vehicle import Ground
 from twin.vehicle import CMAC_ORIGIN, MODE_NUMBERS, EmbeddedVehicle, parse_fault
 
 FAULT_AT_S = 60.0
+CELL_M = 100.0  # paper-2's cell size
 
 
 def fly(url: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -123,11 +124,13 @@ def test_bad_telemetry_in_flight_holds_then_lands_without_flying_on_it(spec, say
     assert "Traceback" not in result.stderr
     line = last_line(result)
     assert says in line, line
+    slot = int(line.split("slot ")[1].split(":")[0])
+    assert progress_slots(result) == list(range(1, slot))  # the twin never stepped on a bad report
     assert "holding in BRAKE for 10 s, then landing" in result.stdout
     assert "-- Stopping: telling the vehicle to land" in result.stdout
     assert end.mode == "LAND" and end.landed
-    # braked and landed where the fault found it: no reposition towards a cell computed from bad data
-    assert ground_distance_m(end.position, at_fault) < 50.0
+    # braked and landed within the leg it was on (100 m cells): no reposition after the fault
+    assert ground_distance_m(end.position, at_fault) < CELL_M
 
 
 def test_a_reboot_in_flight_is_reported_and_the_planner_commands_nothing_more():

@@ -142,9 +142,9 @@ class Watchdog:
             messages += self._drain(0.2)
             if any(m.get_type() == "HEARTBEAT" for m in messages):
                 self._last_heartbeat_wall_s = time.monotonic()
-                messages += self._drain(REBOOT_EVIDENCE_WALL_S)  # a position: its boot time
                 back_s = silent_s + time.monotonic() - started
                 self.note(f"   slot {self.slot}: the heartbeat is back after {back_s:.1f} s")
+                messages += self._drain(REBOOT_EVIDENCE_WALL_S)  # a position: its boot time
                 return messages
         lost_s = silent_s + LINK_BACK_WALL_S
         raise self._fault("link-lost", f"no heartbeat from the vehicle for {lost_s:.0f} s: the link is lost")
