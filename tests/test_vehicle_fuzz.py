@@ -232,7 +232,7 @@ def reset_for_a_flight(ground: Ground) -> None:
 def test_random_well_formed_messages_are_all_answered_and_a_normal_flight_follows(tmp_path):
     log_path = tmp_path / "sitl.log"
     proc, url = start_sitl(log_path)
-    sent, due, acks, unanswered = Counter(), Counter(), Counter(), []
+    sent, due, acks, results, unanswered = Counter(), Counter(), Counter(), Counter(), []
     try:
         ground = Ground(url)
 
@@ -253,8 +253,11 @@ def test_random_well_formed_messages_are_all_answered_and_a_normal_flight_follow
                 if condition is None:
                     continue
                 due[kind] += 1
-                if answered(ground, answer_kind, condition) is not None:
+                answer = answered(ground, answer_kind, condition)
+                if answer is not None:
                     acks[kind] += 1
+                    if answer.get_type() == "COMMAND_ACK":
+                        results[mavlink.enums["MAV_RESULT"][answer.result].name] += 1
                 else:
                     unanswered.append(message.to_dict())
 
@@ -283,7 +286,7 @@ def test_random_well_formed_messages_are_all_answered_and_a_normal_flight_follow
     summary = json.loads(flight.stdout) if flight.returncode == 0 else {}
     print(
         f"\nfuzz: {sum(sent.values())} messages sent in {fuzz_s:.1f} s ({dict(sent)}); "
-        f"{sum(due.values())} due an answer, {sum(acks.values())} answered; "
+        f"{sum(due.values())} due an answer, {sum(acks.values())} answered (COMMAND_ACK {dict(results)}); "
         f"tracebacks in the vehicle's log: {tracebacks}; flight after: G = {summary.get('sum_aoi')}, "
         f"late slots {summary.get('late_slots')}"
     )
