@@ -487,9 +487,9 @@ class GroundLink:
         """Fly to a position at `alt_m` above home now, at `speed_m_s` (-1: the vehicle's default).
 
         MAV_CMD_DO_REPOSITION, with the CHANGE_MODE flag (switch to GUIDED) unless `change_mode` is
-        False: then a vehicle out of GUIDED refuses it and stays in its mode. A vehicle that answers
-        UNSUPPORTED or DENIED gets, from then on, SET_POSITION_TARGET_GLOBAL_INT (position only, not
-        acknowledged, and at its own speed).
+        False: then a vehicle out of GUIDED refuses it DENIED (CommandRefused) and stays in its mode.
+        A vehicle that answers UNSUPPORTED (or DENIED, with `change_mode`) gets, from then on,
+        SET_POSITION_TARGET_GLOBAL_INT (position only, not acknowledged, and at its own speed).
         """
         lat_e7, lon_e7 = to_e7(lat_deg), to_e7(lon_deg)
         if not self._reposition_by_target:
@@ -512,11 +512,13 @@ class GroundLink:
                     alt_m,
                 )
 
+            # without CHANGE_MODE, DENIED means "not in GUIDED": no reason to fall back
+            fallback = _REPOSITION_FALLBACK_RESULTS if change_mode else (mavlink.MAV_RESULT_UNSUPPORTED,)
             result = self._command(
                 mavlink.MAV_CMD_DO_REPOSITION,
                 reposition,
                 "reposition",
-                allowed=(mavlink.MAV_RESULT_ACCEPTED, *_REPOSITION_FALLBACK_RESULTS),
+                allowed=(mavlink.MAV_RESULT_ACCEPTED, *fallback),
             )
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 return

@@ -8,18 +8,22 @@ take-off: with paper-2 (a 100 m climb, then 100 m legs at 10 m/s) 60 s falls in 
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import re
 import subprocess
 import time
+from contextlib import contextmanager
 
 import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_fly import PLANNER, SPEEDUP, start_sitl, stop
+from test_fly import OPTIMAL_ROUTE, PLANNER, SPEEDUP, start_sitl, stop
 from test_recorder import events, scalars
 from test_vehicle import Ground
 
+from planner.flight import watchdog
 from twin.vehicle import CMAC_ORIGIN, MODE_NUMBERS, EmbeddedVehicle, parse_fault
 
 FAULT_AT_S = 60.0
@@ -74,8 +78,9 @@ def test_a_pilot_takeover_stops_the_planner_which_never_switches_back(mode, text
     extra = ["--fault", f"mode:{mode}@{FAULT_AT_S:g}"] + (["--fault-text", text] if text else [])
     proc, url = start_sitl("udp:127.0.0.1:0", *extra)
     rrd = tmp_path / "flight.rrd"
+    record = mode == "LOITER"  # one recording is enough: it costs seconds
     try:
-        result = fly(url, "--rrd", str(rrd))
+        result = fly(url, *(["--rrd", str(rrd)] if record else []))
         after = heartbeat_of(url)  # the planner has exited: is the vehicle still where the pilot put it?
     finally:
         stop(proc)
@@ -91,6 +96,8 @@ def test_a_pilot_takeover_stops_the_planner_which_never_switches_back(mode, text
     assert after.custom_mode == MODE_NUMBERS[mode]
     flown = progress_slots(result)
     assert flown == list(range(1, slot))
+    if not record:
+        return
     assert [t for t, _ in scalars(rrd, "aoi/node_1")] == flown  # every slot flown is recorded
     assert any(f"flight stopped: slot {slot}: the vehicle switched to {mode}" in e for _, e in events(rrd))
 
@@ -162,3 +169,48 @@ def test_a_mission_changed_by_another_ground_station_stops_the_planner(spec, now
     assert "telling the vehicle to land" not in result.stdout
     assert end.mode == "AUTO"  # the other ground station's mission goes on: the planner did not interfere
     assert end.mission_count == (1 if spec == "mission-clear" else 3)
+
+
+def test_a_radio_drop_is_waited_out_and_the_flight_goes_on_to_the_optimum():
+    with vehicle_with(f"link-drop:4@{FAULT_AT_S:g}") as vehicle:
+        result = fly(vehicle.url, "--json")
+        assert len(vehicle.faults_fired) == 1
+    assert result.returncode == 0, result.stderr
+    assert "no heartbeat for 3." in result.stderr and "the heartbeat is back after" in result.stderr
+    summary = json.loads(result.stdout)
+    assert (summary["sum_aoi"], summary["route"]) == (82, OPTIMAL_ROUTE)
+
+
+class SilentLink:
+    """A GroundLink whose vehicle has gone: the inbox never yields anything."""
+
+    target_system = 1
+
+    @contextmanager
+    def inbox(self, msg_types):
+        class Empty:
+            def get(self, timeout_s):
+                time.sleep(min(timeout_s, 0.01))
+
+        yield Empty()
+
+    def telemetry(self):
+        return None
+
+
+def test_a_link_that_never_comes_back_is_lost_after_the_wait(monkeypatch):
+    monkeypatch.setattr(watchdog, "LINK_LOST_WALL_S", 0.05)
+    monkeypatch.setattr(watchdog, "LINK_BACK_WALL_S", 0.3)
+    notes = []
+    with watchdog.Watchdog(SilentLink(), note=notes.append) as dog:
+        dog.slot = 7
+        time.sleep(0.1)
+        with pytest.raises(watchdog.VehicleFault) as fault:
+            dog.check()
+    assert (fault.value.kind, fault.value.slot, fault.value.hands_off) == ("link-lost", 7, True)
+    assert re.fullmatch(
+        r"slot 7: no heartbeat from the vehicle for \d+ s: the link is lost", str(fault.value)
+    )
+    assert len(notes) == 1 and re.search(
+        r"slot 7: no heartbeat for [\d.]+ s: the planner sends nothing", notes[0]
+    )

@@ -271,7 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KIND[:ARG]@SECONDS",
         help="misbehave on purpose, SECONDS of simulated time after take-off (repeatable): "
         "mode:NAME (switch to LOITER, STABILIZE, RTL, ... as a pilot or failsafe would), "
-        "position-nan, position-jump[:METRES] (default 5000), position-freeze, reboot, "
+        "position-nan, position-jump[:METRES] (default 5000), position-freeze, "
+        "link-drop[:SECONDS] (of wall time, default 4), reboot, "
         "mission-clear, mission-replace (as another ground station would)",
     )
     p.add_argument(

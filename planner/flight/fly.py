@@ -180,7 +180,7 @@ class Flight:
         last = None if self._position_msg is None else self._enu_of(self._position_msg)
         with self.link.inbox(("GLOBAL_POSITION_INT",)) as box:
             while time.monotonic() < wall_deadline:
-                self.watchdog.check()
+                wall_deadline += self.watchdog.check()  # the time a lost link took is not the slot's
                 msg = box.get(0.5)
                 if msg is None or msg.get_srcSystem() != self.link.target_system:
                     continue
@@ -314,8 +314,11 @@ class Flight:
             if node:
                 self._schedule(node, n)
             lat, lon = cell_to_geodetic(planned, self.scenario.cell_size_m, self.origin)
-            # never with CHANGE_MODE: a vehicle someone else switched out of GUIDED stays so
-            self.link.reposition(lat, lon, self.scenario.height_m, change_mode=False)
+            try:  # never with CHANGE_MODE: a vehicle someone else switched out of GUIDED stays so
+                self.link.reposition(lat, lon, self.scenario.height_m, change_mode=False)
+            except CommandRefused:
+                self.watchdog.check()  # refused because someone else has it: report that instead
+                raise
             enu, reached = self._wait_position(
                 lambda enu, elapsed: (
                     elapsed >= opts.slot_min_s
@@ -472,7 +475,7 @@ class Flight:
         wall_deadline = time.monotonic() + self._wall_timeout_s(opts.slot_timeout_s)
         enu = None if self._position_msg is None else self._enu_of(self._position_msg)
         while time.monotonic() < wall_deadline:
-            self.watchdog.check()
+            wall_deadline += self.watchdog.check()
             msg = box.get(0.5)
             if msg is None or msg.get_srcSystem() != self.link.target_system:
                 continue
@@ -551,7 +554,10 @@ class Flight:
             raise
         except BaseException as exc:
             self._event(f"flight stopped: {exc or type(exc).__name__}", level="ERROR")
-            if airborne or self.link.telemetry().armed:
+            foreign = self.watchdog.foreign_mode()
+            if foreign is not None:  # a pilot or a failsafe has it: landing it is not the planner's call
+                self.log(f"-- Stopped: the vehicle is in {foreign}, not the planner's; no command sent")
+            elif airborne or self.link.telemetry().armed:
                 self._emergency_land()
             raise
         if self.recorder is not None:

@@ -105,6 +105,11 @@ class Watchdog:
         self.check()
         self._mission_total = total
 
+    def foreign_mode(self) -> str | None:
+        """The vehicle's mode now (its last heartbeat) if the planner did not ask for it, else None."""
+        mode = self.link.telemetry().mode
+        return mode if self._allowed and mode is not None and mode not in self._allowed else None
+
     # --- checks -----------------------------------------------------------------------------------
     def _fault(self, kind: str, text: str, *, hands_off: bool = True) -> VehicleFault:
         return VehicleFault(f"slot {self.slot}: {text}", kind=kind, slot=self.slot, hands_off=hands_off)
@@ -121,14 +126,21 @@ class Watchdog:
             if message.get_srcSystem() == self.link.target_system:
                 messages.append(message)
 
-    def check(self) -> None:
-        """Read what came since the last call; VehicleFault if the vehicle is no longer the planner's."""
+    def check(self) -> float:
+        """Read what came since the last call; VehicleFault if the vehicle is no longer the planner's.
+
+        Returns the wall seconds it waited for a lost link to come back (0 mostly): a caller's own
+        wall-clock deadline moves by as much."""
         messages = self._drain()
+        waited_s = 0.0
         if any(m.get_type() == "HEARTBEAT" for m in messages):
             self._last_heartbeat_wall_s = time.monotonic()
         elif time.monotonic() - self._last_heartbeat_wall_s > LINK_LOST_WALL_S:
+            started = time.monotonic()
             messages += self._wait_for_the_link()
+            waited_s = time.monotonic() - started
         self._read(messages)
+        return waited_s
 
     def _wait_for_the_link(self) -> list:
         silent_s = time.monotonic() - self._last_heartbeat_wall_s

@@ -11,6 +11,8 @@ STATUSTEXT (`text`, severity WARNING) as a failsafe would send. The kinds:
     position-jump[:M] the reported position jumps M metres north (default 5000) and stays off.
     position-freeze   the reported position stops changing: the last report is repeated, only its
                       time_boot_ms goes on, while the vehicle flies on.
+    link-drop[:S]     the link drops for S seconds of wall time (default 4): nothing sent, nothing
+                      read, while the vehicle flies on (a radio out of range).
     reboot            the vehicle falls silent for REBOOT_SILENCE_WALL_S of wall time (motors off:
                       it is on the ground at once), then comes back disarmed, in STABILIZE, with a
                       new boot time (time_boot_ms from 0), its stored mission kept.
@@ -42,12 +44,14 @@ FAULT_KINDS = (
     "position-nan",
     "position-jump",
     "position-freeze",
+    "link-drop",
     "reboot",
     "mission-clear",
     "mission-replace",
 )
 REBOOT_SILENCE_WALL_S = 5.0  # longer than a ground station's link-lost timeout (3 s in the planner)
 JUMP_DEFAULT_M = 5000.0
+LINK_DROP_DEFAULT_WALL_S = 4.0
 REPLACED_ALT_M = 30.0
 INT32_MAX = (1 << 31) - 1
 _SPEC = re.compile(r"^(?P<kind>[a-z-]+)(?::(?P<arg>[^@]+))?@(?P<after>[0-9.]+)$")
@@ -81,14 +85,13 @@ def parse_fault(spec: str, text: str | None = None) -> Fault:
                 f"--fault mode:NAME needs a mode the vehicle flies ({', '.join(flown)}), got {spec!r}"
             )
         arg = arg.upper()
-    elif kind == "position-jump":
+    elif kind in ("position-jump", "link-drop"):
         try:
             if arg is not None and not float(arg) > 0:
                 raise ValueError
         except ValueError:
-            raise VehicleError(
-                f"--fault position-jump:METRES needs a positive distance, got {spec!r}"
-            ) from None
+            unit = "METRES" if kind == "position-jump" else "SECONDS"
+            raise VehicleError(f"--fault {kind}:{unit} needs a positive number, got {spec!r}") from None
     elif arg is not None:
         raise VehicleError(f"--fault {kind} takes no argument, got {spec!r}")
     return Fault(kind, after_s, arg, text)
@@ -109,6 +112,7 @@ class FaultsMixin(CommandsMixin):
     _position_fault: Fault | None
     _frozen_position: tuple | None
     _silent_until_wall_s: float | None
+    _silence_reboots: bool  # the silence ends in a boot (reboot) or just ends (link-drop)
     _boot_at_s: float  # simulated time of the last boot: time_boot_ms counts from it
     faults_fired: list[tuple[Fault, float, GeoPoint]]  # each fault fired: when, where the vehicle truly was
 
@@ -118,6 +122,7 @@ class FaultsMixin(CommandsMixin):
         self._position_fault = None
         self._frozen_position = None
         self._silent_until_wall_s = None
+        self._silence_reboots = False
         self._boot_at_s = 0.0
         self.faults_fired = []
 
@@ -128,7 +133,10 @@ class FaultsMixin(CommandsMixin):
     def _faults_tick(self) -> None:
         """Once a physics step: fire what is due, end a reboot's silence."""
         if self._silent_until_wall_s is not None and time.monotonic() >= self._silent_until_wall_s:
-            self._boot()
+            self._silent_until_wall_s = None
+            self._mav.file = self._open_link
+            if self._silence_reboots:
+                self._boot()
         if not self._faults:
             return
         if self._airborne_at_s is None:
@@ -155,6 +163,9 @@ class FaultsMixin(CommandsMixin):
             self._position_fault, self._frozen_position = fault, None
         elif fault.kind == "reboot":
             self._reboot()
+        elif fault.kind == "link-drop":
+            drop_s = float(fault.arg) if fault.arg is not None else LINK_DROP_DEFAULT_WALL_S
+            self._silence(drop_s, reboots=False)
         elif fault.kind == "mission-clear":
             self._items = [self._home_item()]
             if self._mission_state == "running":
@@ -186,16 +197,18 @@ class FaultsMixin(CommandsMixin):
         self._upload = None
         self._mission_state, self._nav_seq, self._nav_item = "stopped", None, None
         self._position_fault, self._frozen_position = None, None
-        self._silent_until_wall_s = time.monotonic() + REBOOT_SILENCE_WALL_S
+        self._silence(REBOOT_SILENCE_WALL_S, reboots=True)
+
+    def _silence(self, wall_s: float, *, reboots: bool) -> None:
+        self._silent_until_wall_s = time.monotonic() + wall_s
+        self._silence_reboots = reboots
         self._mav.file = _NoLink()
 
     def _boot(self) -> None:
-        self._silent_until_wall_s = None
         self._boot_at_s = self._time_s
         self._streams = {message_id: _Stream(hz) for message_id, hz in STREAM_DEFAULT_HZ.items()}
         self._speed_m_s = self.limits.speed_m_s
         self._generation = -1  # a fresh parser, as after a power cycle
-        self._mav.file = self._open_link
         self._text(mavlink.MAV_SEVERITY_INFO, "ArduCopter V4.5.7 (embedded vehicle)")
 
     def _reported_position(self, fields: tuple) -> tuple:
