@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mission.channel import use_mavlink2
 from mission.geo import from_e7, to_e7
 from mission.items import command_name
+from mission.params import PARAM_TIMEOUT_S, ParamProtocolError, read_param
 
 HEARTBEAT_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 1.5
@@ -583,3 +584,20 @@ class GroundLink:
         )
         if result == mavlink.MAV_RESULT_UNSUPPORTED:
             self.set_mode("LAND")
+
+
+WPNAV_SPEED_DEFAULT_CM_S = 1000.0  # ArduCopter's default WPNAV_SPEED
+
+
+def wpnav_speed_m_s(link: GroundLink, timeout_s: float = PARAM_TIMEOUT_S) -> tuple[float, str]:
+    """The vehicle's horizontal waypoint speed WPNAV_SPEED in m/s and where it came from: the
+    vehicle, or ArduCopter's default (1000 cm/s) when the vehicle does not answer."""
+    try:
+        value_cm_s = read_param(
+            link, link.target_system, link.target_component, "WPNAV_SPEED", timeout_s=timeout_s, retries=0
+        ).value
+    except ParamProtocolError:
+        value_cm_s = math.nan
+    if not math.isfinite(value_cm_s) or value_cm_s <= 0:
+        return WPNAV_SPEED_DEFAULT_CM_S / 100.0, "ArduCopter's default, the vehicle did not answer"
+    return value_cm_s / 100.0, "read from the vehicle"

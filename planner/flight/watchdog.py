@@ -35,7 +35,7 @@ REBOOT_EVIDENCE_WALL_S = 2.0  # after it is back: a position report to read the 
 JUMP_SPEED_M_S = 100.0  # faster than any multirotor: a jump, not a flight
 JUMP_MIN_M = 100.0  # and farther than a GNSS glitch the arrival radius could absorb
 FREEZE_S = 2.0  # vehicle seconds of an identical report that says the vehicle moves
-RECENT_TEXT_WALL_S = 2.0  # a WARNING-or-worse STATUSTEXT this recent explains a mode change
+RECENT_TEXT_WALL_S = 2.0  # NOTICE-or-worse STATUSTEXTs this recent explain a mode change
 METRES_PER_DEG = 111_320.0
 WATCHED = ("HEARTBEAT", "STATUSTEXT", "GLOBAL_POSITION_INT", "MISSION_CURRENT")
 
@@ -174,7 +174,7 @@ class Watchdog:
                 self._boot_ms = ms if self._boot_ms is None else max(self._boot_ms, ms)
         for message in messages:
             kind = message.get_type()
-            if kind == "STATUSTEXT" and message.severity <= mavlink.MAV_SEVERITY_WARNING:
+            if kind == "STATUSTEXT" and message.severity <= mavlink.MAV_SEVERITY_NOTICE:
                 self._texts.append((time.monotonic(), message.text))
             elif kind == "HEARTBEAT":
                 self._heartbeat(message)
@@ -199,7 +199,7 @@ class Watchdog:
             self._allowed, self._pending = {mode}, None
         if mode not in self._allowed:
             recent = [text for at, text in self._texts if time.monotonic() - at <= RECENT_TEXT_WALL_S]
-            said = f' after the vehicle said "{recent[-1]}"' if recent else ""
+            said = " after the vehicle said " + "; ".join(f'"{t}"' for t in recent[-3:]) if recent else ""
             asked = " or ".join(sorted(self._allowed))
             raise self._fault(
                 "takeover",
