@@ -3,9 +3,11 @@
 Every message type the vehicle handles, with random fields (NaN, infinities, float32's extremes,
 counts up to 65535, random frames, commands, sequence numbers, modes and masks). Asserted: a
 COMMAND_ACK for every command (and SET_MODE), a protocol answer for every mission message that
-needs one, no traceback in the vehicle's log, the vehicle alive, and a normal paper-2 flight
-afterwards with the optimal G = 82. Bounded: FUZZ_EXAMPLES examples (default 150) of up to 8
-messages, each answer awaited at most 2 s of wall time.
+needs one, a PARAM_VALUE for every read or set of a parameter the vehicle has, no traceback in the
+vehicle's log, the vehicle alive, and a normal paper-2 flight afterwards (once a ground station
+has taken it back: a forced disarm, STABILIZE, default streams and parameters) with the optimal
+G = 82. Bounded: FUZZ_EXAMPLES examples (default 150) of up to 8 messages, each answer awaited
+at most 2 s of wall time.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_vehicle import Ground
 
 from twin.vehicle import FORCE_ARM_DISARM, STABILIZE, STREAM_DEFAULT_HZ
+from twin.vehicle.params import PARAM_INDEX, PARAMS
 
 PLANNER = [sys.executable, "-m", "planner.cli"]
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "150"))
@@ -69,11 +72,17 @@ target = st.sampled_from([1, 0])  # the vehicle's system id, or broadcast
 component = st.sampled_from([mavlink.MAV_COMP_ID_AUTOPILOT1, 0])
 command = st.one_of(st.sampled_from(KNOWN_COMMANDS), st.sampled_from(KNOWN_COMMANDS), u16)
 mission_command = st.one_of(st.sampled_from(MISSION_COMMANDS), u16)
-mission_type = st.one_of(st.just(mavlink.MAV_MISSION_TYPE_MISSION), u8)
+mission_type = st.one_of(
+    st.just(mavlink.MAV_MISSION_TYPE_MISSION), st.just(mavlink.MAV_MISSION_TYPE_FENCE), u8
+)
 frame = st.one_of(st.sampled_from([0, 3, 5, 6, 2]), u8)
 lat_e7 = st.one_of(st.integers(-90 * 10**7, 90 * 10**7), i32)
 lon_e7 = st.one_of(st.integers(-180 * 10**7, 180 * 10**7), i32)
 seq = st.one_of(st.integers(0, 30), u16)
+param_id = st.one_of(
+    st.sampled_from(sorted(PARAM_INDEX)),
+    st.text("ABCDEFGHIJKLMNOPQRSTUVWXYZ_0123456789", max_size=16),
+).map(lambda name: name.encode("ascii"))
 
 messages = st.one_of(
     st.builds(
@@ -161,6 +170,15 @@ messages = st.one_of(
     st.builds(mavlink.MAVLink_mission_request_message, target, component, seq, mission_type),
     st.builds(mavlink.MAVLink_mission_clear_all_message, target, component, mission_type),
     st.builds(mavlink.MAVLink_mission_set_current_message, target, component, seq),
+    st.builds(mavlink.MAVLink_param_set_message, target, component, param_id, f32, u8),
+    st.builds(
+        mavlink.MAVLink_param_request_read_message,
+        target,
+        component,
+        param_id,
+        st.one_of(st.just(-1), st.integers(-(1 << 15), (1 << 15) - 1)),
+    ),
+    st.builds(mavlink.MAVLink_param_request_list_message, target, component),
 )
 
 # What answers each message by the protocol; a message not listed needs no answer.
@@ -185,6 +203,16 @@ def expected_answer(message) -> tuple[str, object]:
     if kind in MISSION_ANSWERS:
         answers = MISSION_ANSWERS[kind]
         return "MISSION", lambda m: m.get_type() in answers
+    raw = getattr(message, "param_id", b"")
+    name = (raw.decode("ascii") if isinstance(raw, bytes) else raw).split("\x00", 1)[0]
+    if kind == "PARAM_SET" and name in PARAM_INDEX and math.isfinite(message.param_value):
+        return "PARAM_VALUE", lambda m: m.param_id == name  # an unknown name or a NaN: no answer
+    if kind == "PARAM_REQUEST_READ":
+        index = message.param_index
+        if 0 <= index < len(PARAMS) or (index < 0 and name in PARAM_INDEX):
+            return "PARAM_VALUE", lambda m: m.param_index == index if index >= 0 else m.param_id == name
+    if kind == "PARAM_REQUEST_LIST":
+        return "PARAM_VALUE", lambda m: m.param_index == len(PARAMS) - 1
     return "", None
 
 
@@ -220,13 +248,26 @@ def start_sitl(log_path) -> tuple[subprocess.Popen, str]:
     raise AssertionError(f"planner sitl did not report its endpoint: {log_path.read_text()!r}")
 
 
-def reset_for_a_flight(ground: Ground) -> None:
-    """What a ground station does to take the vehicle back: force a disarm, STABILIZE, default streams."""
+def read_params(ground: Ground) -> dict[str, float]:
+    """Every parameter's value, by PARAM_REQUEST_LIST."""
+    ground.clear()
+    ground.mav.param_request_list_send(1, 1)
+    values = ground.collect("PARAM_VALUE", lambda m: m.param_index == len(PARAMS) - 1)
+    return {m.param_id: m.param_value for m in values}
+
+
+def reset_for_a_flight(ground: Ground, params: dict[str, float]) -> None:
+    """What a ground station does to take the vehicle back: force a disarm, STABILIZE, default
+    streams, the parameters it had before."""
     ground.mav.mission_count_send(1, 1, 0, mavlink.MAV_MISSION_TYPE_MISSION)  # ends an upload in progress
     assert ground.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_DISARM) == 0
     assert ground.set_mode(STABILIZE) == mavlink.MAV_RESULT_ACCEPTED
     for message_id in STREAM_DEFAULT_HZ:
         assert ground.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, 0) == 0
+    for name, value in params.items():
+        ground.mav.param_set_send(1, 1, name.encode("ascii"), value, PARAMS[PARAM_INDEX[name]].param_type)
+        assert ground.expect("PARAM_VALUE", lambda m, name=name: m.param_id == name).param_value == value
+    assert read_params(ground) == params
 
 
 def test_random_well_formed_messages_are_all_answered_and_a_normal_flight_follows(tmp_path):
@@ -235,6 +276,7 @@ def test_random_well_formed_messages_are_all_answered_and_a_normal_flight_follow
     sent, due, acks, results, unanswered = Counter(), Counter(), Counter(), Counter(), []
     try:
         ground = Ground(url)
+        params = read_params(ground)
 
         @settings(
             max_examples=EXAMPLES,
@@ -266,7 +308,7 @@ def test_random_well_formed_messages_are_all_answered_and_a_normal_flight_follow
         fuzz_s = time.monotonic() - started
         ground.heartbeat()
         assert ground.recv("HEARTBEAT", timeout_s=5.0) is not None, "the vehicle stopped beating"
-        reset_for_a_flight(ground)
+        reset_for_a_flight(ground, params)
         ground.close()
         assert proc.poll() is None, "the vehicle's process died"
         port = url.rsplit(":", 1)[1]
