@@ -58,7 +58,12 @@ def cell_to_geodetic(
     cell: tuple[int, int], cell_size_m: float, origin: GeoOrigin = CMAC
 ) -> tuple[float, float]:
     """(lat_deg, lon_deg) of the centre of `cell`."""
-    east_m, north_m = cell_to_enu(cell, cell_size_m, origin.heading_deg)
+    return grid_m_to_geodetic(*cell_to_grid_m(cell, cell_size_m), origin)
+
+
+def grid_m_to_geodetic(x_m: float, y_m: float, origin: GeoOrigin = CMAC) -> tuple[float, float]:
+    """(lat_deg, lon_deg) of the point `x_m` along the grid's +x and `y_m` along +y from the origin."""
+    east_m, north_m = grid_to_enu(x_m, y_m, origin.heading_deg)
     lat_deg, lon_deg, _ = pymap3d.enu2geodetic(
         east_m, north_m, 0.0, origin.lat_deg, origin.lon_deg, origin.alt_amsl_m
     )

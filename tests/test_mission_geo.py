@@ -16,6 +16,7 @@ from mission.geo import (
     geodetic_to_cell,
     geodetic_to_enu,
     geodetic_to_grid_m,
+    grid_m_to_geodetic,
     to_e7,
 )
 
@@ -108,6 +109,17 @@ def test_other_origins_work():
     origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0)
     lat_deg, lon_deg = cell_to_geodetic((2, 9), 50.0, origin)
     assert geodetic_to_cell(lat_deg, lon_deg, 50.0, origin, 10) == (2, 9)
+
+
+def test_grid_m_to_geodetic_inverts_geodetic_to_grid_m_at_any_heading():
+    for heading_deg in (0.0, 30.0, 90.0, 200.0):
+        origin = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_amsl_m=488.0, heading_deg=heading_deg)
+        for x_m, y_m in ((0.0, 0.0), (1234.5, -67.25), (-300.0, 999.0)):
+            lat_deg, lon_deg = grid_m_to_geodetic(x_m, y_m, origin)
+            back = geodetic_to_grid_m(lat_deg, lon_deg, origin)
+            # within a millimetre: the way back takes the point at the origin's altitude, not the plane's
+            assert back == pytest.approx((x_m, y_m), abs=1e-3)
+        assert grid_m_to_geodetic(300.0, 200.0, origin) == cell_to_geodetic((3, 2), 100.0, origin)
 
 
 def test_a_heading_turns_the_grid_clockwise_from_north():

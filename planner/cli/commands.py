@@ -255,7 +255,7 @@ def cmd_fly(args) -> int:
             from planner.recording.recorder import Recorder
 
             recorder = stack.enter_context(
-                Recorder(model, path=args.rrd, spawn=args.spawn, policy=policy.name)
+                Recorder(model, path=args.rrd, spawn=args.spawn, kind="flight", policy=policy.name)
             )
         options = FlightOptions(
             mode=args.mode,
