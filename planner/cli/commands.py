@@ -205,8 +205,9 @@ def cmd_eval(args) -> int:
 
 
 def cmd_sitl(args) -> int:
-    from twin.vehicle import run_vehicle
+    from twin.vehicle import parse_fault, run_vehicle
 
+    faults = [parse_fault(spec, args.fault_text) for spec in args.fault]
     if args.scenario:
         scenario = load_scenario(args.scenario)
         where = (
@@ -225,6 +226,7 @@ def cmd_sitl(args) -> int:
         prearm_failure=args.prearm_failure,
         schedule_supported=not args.no_schedule,
         params=params,
+        faults=faults,
     )
     return 0
 

@@ -303,6 +303,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="set an ArduPilot parameter at start, in its own units (repeatable): "
         "FS_GCS_ENABLE=1, BATT_FS_LOW_ACT=2, FENCE_ENABLE=1, WPNAV_SPEED=500 ...",
     )
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND[:ARG]@SECONDS",
+        help="misbehave on purpose, SECONDS of simulated time after take-off (repeatable): "
+        "mode:NAME (switch to LOITER, STABILIZE, RTL, ... as a pilot or failsafe would), "
+        "position-nan, position-jump[:METRES] (default 5000), position-freeze, "
+        "link-drop[:SECONDS] (of wall time, default 4), reboot, "
+        "mission-clear, mission-replace (as another ground station would)",
+    )
+    p.add_argument(
+        "--fault-text",
+        default=None,
+        metavar="TEXT",
+        help="send this STATUSTEXT just before each fault, as a failsafe announces itself",
+    )
     p.set_defaults(func=cmd_sitl)
 
     p = sub.add_parser(

@@ -15,7 +15,7 @@ import select
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Self, TextIO
 
 from pymavlink import mavutil
@@ -36,6 +36,7 @@ from twin.vehicle.conventions import (
 )
 from twin.vehicle.executor import ExecutorMixin
 from twin.vehicle.failsafe import FailsafeMixin
+from twin.vehicle.faults import Fault, FaultsMixin
 from twin.vehicle.fence import FENCE, FenceMixin
 from twin.vehicle.flight import FlightMixin
 from twin.vehicle.kinematics import Limits, PointMass
@@ -50,6 +51,7 @@ log = logging.getLogger(__name__)
 
 
 class EmbeddedVehicle(
+    FaultsMixin,
     FenceMixin,
     FailsafeMixin,
     ParamsMixin,
@@ -75,7 +77,8 @@ class EmbeddedVehicle(
     The arguments seed the parameter table (`twin.vehicle.params`: speed_m_s is WPNAV_SPEED,
     acceptance_radius_m WPNAV_RADIUS, ...); `params` then sets any parameter by its ArduPilot
     name and units ({"FS_GCS_ENABLE": 1, "SIM_WIND_SPD": 6.0}), as a PARAM_SET would.
-    `wind_seed` seeds the turbulence.
+    `wind_seed` seeds the turbulence. `faults` are injected
+    on purpose (`twin.vehicle.faults`), to test a ground station.
     """
 
     def __init__(
@@ -101,6 +104,7 @@ class EmbeddedVehicle(
         on_schedule: Callable[[ScheduleEvent], None] | None = None,
         params: Mapping[str, float] | None = None,
         wind_seed: int = 0,
+        faults: Sequence[Fault] = (),
     ):
         _parse_url(listen_url)
         positive = {
@@ -177,6 +181,7 @@ class EmbeddedVehicle(
         self._init_failsafes()
         self._init_fence()
         self._handlers = self._message_handlers()
+        self._init_faults(list(faults))
 
     @property
     def port(self) -> int:
@@ -292,6 +297,8 @@ class EmbeddedVehicle(
         if kind == "BAD_DATA":
             self.bad_packets += 1
             return
+        if self._silent:
+            return  # rebooting (an injected fault): nobody is listening
         if getattr(msg, "target_system", 0) not in (0, self.system_id):
             return
         handler = self._handlers.get(kind)
@@ -356,6 +363,7 @@ class EmbeddedVehicle(
             self._disarm()  # DISARM_DELAY: armed on the ground without taking off
         self._check_fence()
         self._check_failsafes()
+        self._faults_tick()
 
 
 def run_vehicle(
