@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
+from test_baselines import small_scenarios
 
 from planner.policies.auto import AutoPolicy
 from planner.search.auto import fallback_plan, solve_auto
 from planner.search.local import corridor_model, improve, route_cells
 from planner.search.solver import solve_exact
 from planner.search.tours import tour_seeds
-from tests.test_baselines import small_scenarios
 from twin.model import Model, table_bytes
 from twin.scenario import ScenarioError, load_scenario, scenario_from_dict
 

@@ -11,9 +11,9 @@ import time
 
 import pytest
 from hypothesis import HealthCheck, given, settings
+from test_baselines import small_scenarios
 
 from mission.relay import LossyRelay
-from tests.test_baselines import small_scenarios
 from twin.vehicle import EmbeddedVehicle
 
 SPEEDUP = "100"

@@ -76,6 +76,8 @@ class Watchdog:
         self._same: tuple | None = None
         self._same_since_ms = 0
         self._mission_total: int | None = None
+        self._silence: tuple[float, float] | None = None  # (wall s without a heartbeat, when it ended)
+        self._last_heartbeat_at: float | None = None  # time.time() a heartbeat last arrived
 
     def __enter__(self) -> Watchdog:
         self._box = self._stack.enter_context(self.link.inbox(WATCHED))
@@ -133,6 +135,7 @@ class Watchdog:
         wall-clock deadline moves by as much."""
         messages = self._drain()
         waited_s = 0.0
+        self._note_silences(messages)
         if any(m.get_type() == "HEARTBEAT" for m in messages):
             self._last_heartbeat_wall_s = time.monotonic()
         elif time.monotonic() - self._last_heartbeat_wall_s > LINK_LOST_WALL_S:
@@ -141,6 +144,17 @@ class Watchdog:
             waited_s = time.monotonic() - started
         self._read(messages)
         return waited_s
+
+    def _note_silences(self, messages: list) -> None:
+        """A gap between two heartbeats' arrival longer than LINK_LOST_WALL_S, even one the planner
+        spent elsewhere (retrying a command), is a silence a GCS failsafe may have acted on."""
+        for message in messages:
+            if message.get_type() != "HEARTBEAT":
+                continue
+            arrived = getattr(message, "_timestamp", None) or time.time()
+            if self._last_heartbeat_at is not None and arrived - self._last_heartbeat_at > LINK_LOST_WALL_S:
+                self._silence = (arrived - self._last_heartbeat_at, time.monotonic())
+            self._last_heartbeat_at = arrived
 
     def _wait_for_the_link(self) -> list:
         silent_s = time.monotonic() - self._last_heartbeat_wall_s
@@ -151,7 +165,9 @@ class Watchdog:
         deadline = started + LINK_BACK_WALL_S
         messages: list = []
         while time.monotonic() < deadline:
-            messages += self._drain(0.2)
+            arrived = self._drain(0.2)
+            self._note_silences(arrived)
+            messages += arrived
             if any(m.get_type() == "HEARTBEAT" for m in messages):
                 self._last_heartbeat_wall_s = time.monotonic()
                 back_s = silent_s + time.monotonic() - started
@@ -200,6 +216,12 @@ class Watchdog:
         if mode not in self._allowed:
             recent = [text for at, text in self._texts if time.monotonic() - at <= RECENT_TEXT_WALL_S]
             said = " after the vehicle said " + "; ".join(f'"{t}"' for t in recent[-3:]) if recent else ""
+            if self._silence is not None and time.monotonic() - self._silence[1] <= RECENT_TEXT_WALL_S:
+                # the failsafe's own text went out while the link was down: say what it most likely was
+                said += (
+                    f" after {self._silence[0]:.1f} s without a link (ArduCopter's GCS failsafe, "
+                    "FS_GCS_ENABLE, acts on a silence longer than FS_GCS_TIMEOUT)"
+                )
             asked = " or ".join(sorted(self._allowed))
             raise self._fault(
                 "takeover",
