@@ -31,11 +31,53 @@ def grid_fence_enu(
     ]
 
 
-def grid_fence(grid_size: int, cell_size_m: float, origin: GeoOrigin, margin_m: float) -> list[MissionItem]:
-    """The inclusion polygon around the grid, widened by `margin_m`, as fence items numbered from 0."""
+def _convex_hull(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The convex hull, counter-clockwise (Andrew's monotone chain); collinear points dropped."""
+    pts = sorted(set(points))
+    if len(pts) <= 2:
+        return pts
+
+    def cross(o, a, b) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list[tuple[float, float]] = []
+    upper: list[tuple[float, float]] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return lower[:-1] + upper[:-1]
+
+
+def grid_fence(
+    grid_size: int,
+    cell_size_m: float,
+    origin: GeoOrigin,
+    margin_m: float,
+    home: tuple[float, float] | None = None,
+) -> list[MissionItem]:
+    """The inclusion polygon around the grid, widened by `margin_m`, as fence items numbered from 0.
+
+    With `home` (lat_deg, lon_deg) outside that square, the polygon is the convex hull of the square
+    and a `margin_m` square about home: a ferry leg from home to the start cell stays inside, and a
+    vehicle armed at home is not outside its own fence (ArduCopter refuses to arm there).
+    """
     if margin_m < 0.0:
         raise ValueError(f"the fence margin must be 0 or more m, got {margin_m:g}")
     corners = grid_fence_enu(grid_size, cell_size_m, margin_m, origin.heading_deg)
+    if home is not None:
+        east_m, north_m, _ = pymap3d.geodetic2enu(
+            home[0], home[1], origin.alt_amsl_m, origin.lat_deg, origin.lon_deg, origin.alt_amsl_m
+        )
+        about_home = [
+            (float(east_m) + dx * margin_m, float(north_m) + dy * margin_m)
+            for dx, dy in ((-1, -1), (1, -1), (1, 1), (-1, 1))
+        ]
+        corners = _convex_hull(corners + about_home)
     items = []
     for seq, (east_m, north_m) in enumerate(corners):
         lat_deg, lon_deg, _ = pymap3d.enu2geodetic(

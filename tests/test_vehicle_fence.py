@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mission.control import GroundLink
+from mission.control import CommandRefused, GroundLink
 from mission.fence import grid_fence, grid_fence_enu
 from mission.geo import GeoOrigin
 from mission.params import set_param
@@ -70,3 +71,35 @@ def test_geofence_flags_follow_the_fence_and_a_breach_disarmed_only_clears_healt
     assert link.telemetry().mode == "STABILIZE"  # disarmed: no action
     set_param(link, *target, "FENCE_ACTION", 0, mavlink.MAV_PARAM_TYPE_INT8)
     assert flags(link)[:2] == (True, False)  # report only is not "enabled" in SYS_STATUS
+
+
+def test_a_fence_with_home_outside_the_grid_is_the_hull_of_both():
+    origin = GeoOrigin(*CMAC_ORIGIN)
+    home = pymap3d.enu2geodetic(-300.0, 400.0, 0.0, *CMAC_ORIGIN)[:2]  # 500 m from cell (0, 0)
+    items = grid_fence(3, 100.0, origin, 20.0, home=(float(home[0]), float(home[1])))
+    polygon = [
+        tuple(pymap3d.geodetic2enu(i.x / 1e7, i.y / 1e7, CMAC_ORIGIN[2], *CMAC_ORIGIN)[:2]) for i in items
+    ]
+    assert all(i.param1 == len(items) for i in items)
+    for east_m, north_m in [(-300.0, 400.0), (-50.0, -50.0), (250.0, 250.0), (-150.0, 200.0)]:
+        assert point_in_polygon((east_m, north_m), polygon)  # home, the grid's corners, the ferry leg
+    assert not point_in_polygon((-340.0, 400.0), polygon)  # beyond home's margin
+    # counter-clockwise, as the unturned square is: the shoelace area is positive
+    area = sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(polygon, polygon[1:] + polygon[:1]))
+    assert area > 0
+
+
+def test_an_enabled_fence_the_vehicle_is_outside_refuses_arming(link):
+    # a 3 x 3 grid of 10 m cells whose cell (0, 0) is 200 m east of the vehicle: home is outside
+    away = pymap3d.enu2geodetic(200.0, 0.0, 0.0, *CMAC_ORIGIN)
+    fence = grid_fence(3, 10.0, GeoOrigin(float(away[0]), float(away[1]), CMAC_ORIGIN[2]), 5.0)
+    target = (link.target_system, link.target_component)
+    upload_mission(link, fence, *target, mission_type=FENCE)
+    set_param(link, *target, "FENCE_ENABLE", 1.0, mavlink.MAV_PARAM_TYPE_INT8)
+    link.set_mode("GUIDED")
+    with link.inbox(("STATUSTEXT",)) as box:
+        with pytest.raises(CommandRefused):
+            link.arm()
+        texts = [m.text for m in iter(lambda: box.get(0.5), None)]
+    assert "PreArm: Fence: vehicle outside fence" in texts
+    assert not link.vehicle.snapshot().armed

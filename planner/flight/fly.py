@@ -160,6 +160,7 @@ class Flight:
         self._wait_position(lambda enu, _: True, timeout_s=5.0)
         msg = self._position_msg
         home = GeoOrigin(msg.lat / 1e7, msg.lon / 1e7, (msg.alt - msg.relative_alt) / 1000.0)
+        self._home = home
         start = self.scenario.start
         if self.options.origin is not None:
             self._origin = self.options.origin
@@ -296,14 +297,16 @@ class Flight:
         self._event(f"wind {speed_m_s:g} m/s from {from_deg:g} deg, turbulence {turbulence_m_s:g} m/s")
 
     def _upload_fence(self, margin_m: float) -> None:
-        """Before arming: the grid plus `margin_m` as an inclusion fence, FENCE_TYPE = 4, FENCE_ENABLE = 1.
+        """Before arming: the grid plus `margin_m` as an inclusion fence (with a ferry leg: the hull of
+        the grid and home), FENCE_TYPE = 4, FENCE_ENABLE = 1.
 
         FENCE_TYPE 4 is the polygon alone: ArduCopter's default 7 adds a 100 m altitude ceiling and
         a 300 m circle about home, which a flight at h = 100 m over a 1 km grid would breach.
         A vehicle that refuses the fence or has no such parameters flies on without one, said once.
         """
         scenario, link = self.scenario, self.link
-        items = grid_fence(scenario.grid_size, scenario.cell_size_m, self.origin, margin_m)
+        home = (self._home.lat_deg, self._home.lon_deg) if self.ferry_m > 0.0 else None  # the ferry inside
+        items = grid_fence(scenario.grid_size, scenario.cell_size_m, self.origin, margin_m, home)
         try:
             upload_mission(
                 link,

@@ -289,6 +289,13 @@ class FenceMixin(FailsafeMixin):
                 return True
         return False
 
+    def _arm(self, forced: bool) -> int:
+        """AC_Fence's pre-arm check: an enabled fence the vehicle is outside refuses the arming."""
+        if not self._armed and not forced and self._fence_enabled() and self._outside_fence():
+            self._text(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: Fence: vehicle outside fence")
+            return mavlink.MAV_RESULT_FAILED
+        return super()._arm(forced)
+
     def _check_fence(self) -> None:
         breached = self._fence_enabled() and self._outside_fence()
         if breached == self._fence_breached:
