@@ -1,5 +1,6 @@
-"""`planner fly` meets ArduCopter's failsafes, over real UDP between processes: `planner sitl`
-with the failsafe's parameters in one process, the planner in another.
+"""`planner fly` meets ArduCopter's failsafes (a low battery, the GCS heartbeat lost, a fence
+breach), over real UDP between processes: `planner sitl` with the failsafe's parameters in one
+process, the planner in another.
 
 The vehicle switches mode by itself (issue 12's failsafes in `twin/vehicle/failsafe.py`); the
 planner's watchdog (`planner/flight/watchdog.py`) stops commanding, exits 1 with a last line that
@@ -105,3 +106,29 @@ def test_a_gcs_failsafe_during_a_link_drop_stops_the_planner_which_names_the_sil
     assert after.custom_mode == MODE_NUMBERS["RTL"]
     assert slot >= 5
     assert_recorded(rrd, list(range(1, slot)), slot, "RTL")
+
+
+@pytest.mark.parametrize("action, mode", [(1, "RTL"), (2, "LAND")])
+def test_a_fence_breach_stops_the_planner_which_says_so(action, mode, tmp_path):
+    # a 25 m/s gust from the east in slot 2, beyond the airframe's 15 m/s, blows the vehicle out of
+    # the planner's own fence (the grid plus 20 m): a real breach, not a reported one
+    proc, url = start_sitl(
+        "udp:127.0.0.1:0", "--fault", "gust:25,90@60", "--param", f"FENCE_ACTION={action}", speedup=SPEEDUP
+    )
+    rrd = tmp_path / "flight.rrd"
+    try:
+        code, out, err = fly_through(int(url.rsplit(":", 1)[1]), rrd)
+        after = heartbeat_of(url)
+    finally:
+        stop(proc)
+    result = subprocess.CompletedProcess([], code, out, err)
+    assert code == 1, err
+    assert "Traceback" not in err
+    line = last_line(result)
+    slot = int(line.split("slot ")[1].split(":")[0])
+    assert line.startswith(f"planner: flight failed: slot {slot}: the vehicle switched to {mode}")
+    assert '"Polygon fence breached"' in line
+    assert after.custom_mode == MODE_NUMBERS[mode]
+    flown = progress_slots(result)
+    assert flown == list(range(1, slot))
+    assert_recorded(rrd, flown, slot, mode)

@@ -20,6 +20,8 @@ STATUSTEXT (`text`, severity WARNING) as a failsafe would send. The kinds:
                       vehicle holds where it is (the mission is complete).
     mission-replace   the stored mission is replaced, as by another ground station, by a flight to
                       `REPLACED_ALT_M` over home and a landing there; in AUTO it flies that at once.
+    gust:SPEED,FROM   the wind becomes SPEED m/s from FROM degrees (SIM_WIND_SPD, SIM_WIND_DIR, as a
+                      PARAM_SET would make it): beyond the airframe's top airspeed it is blown off.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from twin.vehicle.commands import CommandsMixin
 from twin.vehicle.conventions import FLOWN_MODES, MODE_NUMBERS, STABILIZE, STREAM_DEFAULT_HZ
 from twin.vehicle.items import MissionItem, stored_mission_item
 from twin.vehicle.link import VehicleError
+from twin.vehicle.params import ParamsMixin
 from twin.vehicle.state import GeoPoint, _Stream
 
 log = logging.getLogger(__name__)
@@ -48,6 +51,7 @@ FAULT_KINDS = (
     "reboot",
     "mission-clear",
     "mission-replace",
+    "gust",
 )
 REBOOT_SILENCE_WALL_S = 5.0  # longer than a ground station's link-lost timeout (3 s in the planner)
 JUMP_DEFAULT_M = 5000.0
@@ -92,6 +96,15 @@ def parse_fault(spec: str, text: str | None = None) -> Fault:
         except ValueError:
             unit = "METRES" if kind == "position-jump" else "SECONDS"
             raise VehicleError(f"--fault {kind}:{unit} needs a positive number, got {spec!r}") from None
+    elif kind == "gust":
+        try:
+            speed_m_s, from_deg = (float(x) for x in (arg or "").split(","))
+            if not (speed_m_s >= 0 and -360.0 <= from_deg <= 360.0):
+                raise ValueError
+        except ValueError:
+            raise VehicleError(
+                f"--fault gust:SPEED,FROM_DEG needs a speed >= 0 m/s and a direction in degrees, got {spec!r}"
+            ) from None
     elif arg is not None:
         raise VehicleError(f"--fault {kind} takes no argument, got {spec!r}")
     return Fault(kind, after_s, arg, text)
@@ -104,7 +117,7 @@ class _NoLink:
         pass
 
 
-class FaultsMixin(CommandsMixin):
+class FaultsMixin(ParamsMixin, CommandsMixin):
     """Fires the configured faults and corrupts what the vehicle reports while one is active."""
 
     _faults: list[Fault]
@@ -171,6 +184,11 @@ class FaultsMixin(CommandsMixin):
             if self._mission_state == "running":
                 self._complete_mission()  # AUTO holds: no NAV item left
             self._nav_seq, self._nav_item = None, None
+        elif fault.kind == "gust":
+            assert fault.arg is not None  # parse_fault checked SPEED,FROM
+            speed_m_s, from_deg = (float(x) for x in fault.arg.split(","))
+            self._set_param("SIM_WIND_SPD", speed_m_s)
+            self._set_param("SIM_WIND_DIR", from_deg)
         elif fault.kind == "mission-replace":
             self._items = self._replacement_mission()
             if self._mission_state == "running":
