@@ -4,9 +4,10 @@
     python benchmarks/bench_wind.py [--scenarios paper-2 paper-4-tau100] [--winds 0 6 12]
                                     [--from-deg 90] [--speedup 100]
 
-Each flight is `planner fly SCENARIO --twin --mode MODE --wind SPEED,FROM_DEG --json` (the
-shipped DQN policy), in its own process. Prints one markdown table row per flight: flown G, the
-twin's prediction, late slots, and the mission time in the vehicle's seconds.
+Each flight is `planner fly SCENARIO --twin --policy dqn --mode MODE --wind SPEED,FROM_DEG --json`
+(the shipped DQN), in its own process, on the default slot clock. Prints one markdown table row per
+flight: flown G, the twin's prediction, late slots, the weighted mean AoI in seconds (G x the slot
+length over tau), and the mission time in the vehicle's seconds.
 """
 
 from __future__ import annotations
@@ -19,7 +20,18 @@ import time
 
 
 def flight(scenario: str, mode: str, wind_m_s: float, from_deg: float, speedup: float) -> dict:
-    command = [sys.executable, "-m", "planner.cli", "fly", scenario, "--twin", "--mode", mode]
+    command = [
+        sys.executable,
+        "-m",
+        "planner.cli",
+        "fly",
+        scenario,
+        "--twin",
+        "--policy",
+        "dqn",
+        "--mode",
+        mode,
+    ]
     command += ["--wind", f"{wind_m_s:g},{from_deg:g}", "--speedup", f"{speedup:g}", "--json"]
     started = time.monotonic()
     result = subprocess.run(command, capture_output=True, text=True, timeout=900)
@@ -42,15 +54,16 @@ def main() -> None:
     print(f"wind from {args.from_deg:g} deg, no turbulence; the embedded vehicle at {args.speedup:g}x")
     print()
     print(
-        "| scenario | wind (m/s) | mode | flown G | predicted G | late slots | mission time (s) | wall (s) |"
+        "| scenario | wind (m/s) | mode | flown G | predicted G | late slots | weighted mean AoI (s) "
+        "| mission time (s) | wall (s) |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for scenario in args.scenarios:
         for wind_m_s in args.winds:
             for mode in ("guided", "mission"):
                 row = flight(scenario, mode, wind_m_s, args.from_deg, args.speedup)
                 if "error" in row:
-                    cells = [row["error"], "", "", ""]
+                    cells = [row["error"], "", "", "", ""]
                 else:
                     late = row["late_slots"]
                     cells = [
@@ -62,6 +75,7 @@ def main() -> None:
                             if late
                             else ""
                         ),
+                        f"{row['weighted_mean_aoi_s']:.1f}",
                         f"{row['mission_seconds']:.1f}",
                     ]
                 print(
