@@ -25,6 +25,7 @@ from mission.protocol import MissionError, upload_mission
 from planner.flight.clock import aoi_seconds, default_slot_seconds
 from planner.flight.ferry import MAX_FERRY_M, check_ferry, ferry_distance_m
 from planner.flight.plan import grid_origin, plan_mission, route_latlon
+from planner.flight.watchdog import VehicleFault, Watchdog
 from planner.policies.base import Policy, run_episode
 from twin.model import MOVE_DELTAS, MOVES, Model, State
 
@@ -35,6 +36,9 @@ ARM_ATTEMPTS = 5
 FLIGHT_COMMAND_RETRIES = 10
 FENCE_TYPE_POLYGON = 4.0  # AC_Fence's FENCE_TYPE bit for polygons (and circles from the fence items)
 CLIMB_CHECK_S = 3.0  # vehicle seconds to see a climb after an ambiguous take-off refusal
+HOLD_MODE = "BRAKE"  # where the vehicle waits when its position cannot be trusted
+HOLD_S = 10.0  # vehicle seconds it holds there before the planner lands it
+HOLD_MIN_WALL_S = 1.0
 
 
 class FlightError(Exception):
@@ -141,6 +145,7 @@ class Flight:
         self._origin: GeoOrigin | None = None
         self.slot_s = 0.0  # set by _prepare
         self.ferry_m = 0.0
+        self.watchdog = Watchdog(link, note=self._note)
 
     # --- geometry -----------------------------------------------------------------------------
     @property
@@ -155,6 +160,7 @@ class Flight:
         self._wait_position(lambda enu, _: True, timeout_s=5.0)
         msg = self._position_msg
         home = GeoOrigin(msg.lat / 1e7, msg.lon / 1e7, (msg.alt - msg.relative_alt) / 1000.0)
+        self._home = home
         start = self.scenario.start
         if self.options.origin is not None:
             self._origin = self.options.origin
@@ -224,9 +230,11 @@ class Flight:
         last = None if self._position_msg is None else self._enu_of(self._position_msg)
         with self.link.inbox(("GLOBAL_POSITION_INT",)) as box:
             while time.monotonic() < wall_deadline:
+                wall_deadline += self.watchdog.check()  # the time a lost link took is not the slot's
                 msg = box.get(0.5)
                 if msg is None or msg.get_srcSystem() != self.link.target_system:
                     continue
+                self.watchdog.position(msg)  # nothing is computed from a report it refuses
                 self._position_msg = msg
                 self.clock.update(msg.time_boot_ms)
                 start_ms = msg.time_boot_ms if start_ms is None else start_ms
@@ -245,6 +253,11 @@ class Flight:
     def _battery_pct(self) -> float | None:
         battery = self.link.telemetry().battery
         return None if battery is None or battery.remaining_pct is None else float(battery.remaining_pct)
+
+    def _note(self, text: str) -> None:
+        """A line for the user and an event in the recording (the watchdog's reports)."""
+        self.log(text)
+        self._event(text.strip(), level="WARN")
 
     def _event(self, text: str, level: str = "INFO") -> None:
         if self.recorder is not None:
@@ -284,14 +297,16 @@ class Flight:
         self._event(f"wind {speed_m_s:g} m/s from {from_deg:g} deg, turbulence {turbulence_m_s:g} m/s")
 
     def _upload_fence(self, margin_m: float) -> None:
-        """Before arming: the grid plus `margin_m` as an inclusion fence, FENCE_TYPE = 4, FENCE_ENABLE = 1.
+        """Before arming: the grid plus `margin_m` as an inclusion fence (with a ferry leg: the hull of
+        the grid and home), FENCE_TYPE = 4, FENCE_ENABLE = 1.
 
         FENCE_TYPE 4 is the polygon alone: ArduCopter's default 7 adds a 100 m altitude ceiling and
         a 300 m circle about home, which a flight at h = 100 m over a 1 km grid would breach.
         A vehicle that refuses the fence or has no such parameters flies on without one, said once.
         """
         scenario, link = self.scenario, self.link
-        items = grid_fence(scenario.grid_size, scenario.cell_size_m, self.origin, margin_m)
+        home = (self._home.lat_deg, self._home.lon_deg) if self.ferry_m > 0.0 else None  # the ferry inside
+        items = grid_fence(scenario.grid_size, scenario.cell_size_m, self.origin, margin_m, home)
         try:
             upload_mission(
                 link,
@@ -314,6 +329,7 @@ class Flight:
 
     def _arm(self) -> None:
         self.log("-- GUIDED, arming")
+        self.watchdog.expect_mode("GUIDED")
         self.link.set_mode("GUIDED")
         self.link.arm()
         self._event("armed in GUIDED")
@@ -355,10 +371,12 @@ class Flight:
         )
         if not reached:
             raise FlightError(f"take-off: the vehicle did not reach {height_m:g} m")
+        self.watchdog.airborne = True
         self._event(f"took off to {height_m:g} m")
 
     def _land(self) -> None:
         self.log("-- Landing at the final cell")
+        self.watchdog.expect_mode("LAND")
         self.link.land()
         self._event("landing")
 
@@ -397,10 +415,16 @@ class Flight:
             action = self.policy.act(state)
             move, node = model.decode_action(action)
             planned = model.cell_of(model.next_cell[model.cell_index(state.cell), move])
+            self.watchdog.slot = n
+            self.watchdog.check()  # the last look before commanding: is the vehicle still ours?
             if node:
                 self._schedule(node, n)
             lat, lon = cell_to_geodetic(planned, self.scenario.cell_size_m, self.origin)
-            self.link.reposition(lat, lon, self.scenario.height_m)
+            try:  # never with CHANGE_MODE: a vehicle someone else switched out of GUIDED stays so
+                self.link.reposition(lat, lon, self.scenario.height_m, change_mode=False)
+            except CommandRefused:
+                self.watchdog.check()  # refused because someone else has it: report that instead
+                raise
             enu, reached, on_time = self._fly_slot(planned, slot_start_ms)
             flown = self._cell_of_enu(enu[0], enu[1]) if enu is not None else state.cell
             if not reached:
@@ -471,7 +495,7 @@ class Flight:
         start = self.scenario.start
         self.log(f"-- Ferry: {self.ferry_m:.1f} m to the start cell {list(start)}")
         lat, lon = cell_to_geodetic(start, self.scenario.cell_size_m, self.origin)
-        self.link.reposition(lat, lon, self.scenario.height_m)
+        self.link.reposition(lat, lon, self.scenario.height_m, change_mode=False)
         timeout_s = self._ferry_timeout_s()
         _, reached = self._wait_position(
             lambda enu, _: self._distance_to_cell_m(enu, start) <= self.options.arrival_radius_m,
@@ -529,6 +553,7 @@ class Flight:
         route, schedule, items, arrival = mission.route, mission.schedule, mission.items, mission.slots
         self.log(f"-- Uploading the mission: {len(items)} items for {arrival} slots")
         upload_mission(self.link, items, self.link.target_system, self.link.target_component)
+        self.watchdog.expect_mission(len(items) - 1)  # MISSION_CURRENT.total leaves HOME out
         self._event(f"mission uploaded ({len(items)} items)")
         seq_to_slot = waypoint_slots(items)
         slot_to_seq = {slot: seq for seq, slot in seq_to_slot.items()}
@@ -542,6 +567,7 @@ class Flight:
                 if not ferried:
                     raise FlightError(f"ferry: the vehicle did not reach the start cell {list(route[0])}")
             for n in range(1, arrival + 1):
+                self.watchdog.slot = n
                 target_seq = slot_to_seq.get(n + 1)
                 enu, reached = self._follow_reached(box, target_seq, route[n])
                 flown = self._cell_of_enu(enu[0], enu[1])
@@ -583,9 +609,12 @@ class Flight:
         return self._summary(states, slots, late, predicted)
 
     def _start_auto(self) -> None:
+        self.watchdog.expect_mode("AUTO")
         self.link.set_mode("AUTO")
         _, moving = self._wait_position(lambda enu, _: enu[2] > TAKEOFF_TOLERANCE_M, timeout_s=30.0)
-        if not moving:
+        if moving:
+            self.watchdog.airborne = True
+        else:
             telemetry = self.link.telemetry()
             if not telemetry.armed:
                 raise CommandRefused(
@@ -609,10 +638,12 @@ class Flight:
         wall_deadline = time.monotonic() + self._wall_timeout_s(timeout_s)
         enu = None if self._position_msg is None else self._enu_of(self._position_msg)
         while time.monotonic() < wall_deadline:
+            wall_deadline += self.watchdog.check()
             msg = box.get(0.5)
             if msg is None or msg.get_srcSystem() != self.link.target_system:
                 continue
             if msg.get_type() == "GLOBAL_POSITION_INT":
+                self.watchdog.position(msg)
                 self._position_msg = msg
                 self.clock.update(msg.time_boot_ms)
                 start_ms = msg.time_boot_ms if start_ms is None else start_ms
@@ -673,29 +704,56 @@ class Flight:
             self._event(f"policy {self.policy.name} predicts G = {predicted:.6g}")
         airborne = False
         try:
-            self._prepare()
-            if self.recorder is not None:
-                self.recorder.log_map(self.origin, plan)
-            if self.options.mode == "mission":
-                airborne = True
-                summary = self._fly_mission(predicted, plan)
-            else:
-                self._take_off()
-                airborne = True
-                self._ferry()
-                summary = self._fly_guided(predicted)
-            if self.options.mode == "guided":
-                self._land()
-            else:
-                self.log("-- Landing: the mission's last item")
+            with self.watchdog:
+                self._prepare()
+                if self.recorder is not None:
+                    self.recorder.log_map(self.origin, plan)
+                if self.options.mode == "mission":
+                    airborne = True
+                    summary = self._fly_mission(predicted, plan)
+                else:
+                    self._take_off()
+                    airborne = True
+                    self._ferry()
+                    summary = self._fly_guided(predicted)
+                if self.options.mode == "guided":
+                    self._land()
+                else:
+                    self.log("-- Landing: the mission's last item")
+        except VehicleFault as fault:
+            self._event(f"flight stopped: {fault}", level="ERROR")
+            if fault.hands_off:
+                self.log(f"-- Stopped: {fault.kind}; the planner sends the vehicle no more commands")
+            elif airborne:
+                self._hold_then_land(fault)
+            raise
         except BaseException as exc:
             self._event(f"flight stopped: {exc or type(exc).__name__}", level="ERROR")
-            if airborne or self.link.telemetry().armed:
+            foreign = self.watchdog.foreign_mode()
+            if foreign is not None:  # a pilot or a failsafe has it: landing it is not the planner's call
+                self.log(f"-- Stopped: the vehicle is in {foreign}, not the planner's; no command sent")
+            elif airborne or self.link.telemetry().armed:
                 self._emergency_land()
             raise
         if self.recorder is not None:
             self.recorder.log_event(f"flown G = {summary.sum_aoi:.6g}, predicted {predicted:.6g}")
         return summary
+
+    def _hold_then_land(self, fault: VehicleFault) -> None:
+        """Bad telemetry: hold in HOLD_MODE for HOLD_S, then land where it is; a takeover meanwhile wins."""
+        self.log(f"-- {fault}: holding in {HOLD_MODE} for {HOLD_S:g} s, then landing")
+        with self.watchdog:
+            self.watchdog.expect_mode(HOLD_MODE)
+            try:
+                self.link.set_mode(HOLD_MODE)
+            except (LinkError, CommandRefused) as exc:
+                self.log(f"   could not switch the vehicle to {HOLD_MODE}: {exc}")
+            deadline = time.monotonic() + max(HOLD_S / self.options.speedup_hint, HOLD_MIN_WALL_S)
+            while time.monotonic() < deadline:
+                self.watchdog.check()  # a pilot who takes over now keeps the vehicle
+                time.sleep(0.05)
+            self.watchdog.expect_mode("LAND")
+            self._emergency_land()
 
     def _emergency_land(self) -> None:
         self.log("-- Stopping: telling the vehicle to land")
