@@ -52,6 +52,7 @@ BEAM_WIDTH_START, BEAM_WIDTH_MAX = 50, 3200
 EXACT_MAX_NODES = 4
 EXACT_MAX_SLOTS = 40
 EXACT_RETRY_MIN_S = 1.0  # budget left after the local search worth a second exact search
+SEED_LOCAL_SHARE = 0.4  # of the budget kept for the local search when a seed plan is handed in
 # `solve_beam` runs only where its predicted time is at most this share of the budget left: the
 # prediction scales auto's widest pass linearly in width, and its bound's dual costs are extra.
 FULL_BEAM_SHARE_OF_LEFT = 0.5
@@ -119,8 +120,15 @@ def solve_auto(
         return AutoSolution(trivial, {"trivial": trivial.sum_aoi}, "nothing is left to decide")
     deadline = None if seconds is None else started + seconds
 
+    # with a seed handed in (the shipped DQN's plan), the local search keeps a share of the budget to
+    # polish it: under load the tours, dual and beam shares otherwise leave it nothing
+    # (paper-4-tau90 at load 4: the DQN's 583 unchanged)
+    reserve_s = 0.0 if seconds is None or not seeds else SEED_LOCAL_SHARE * seconds
+
     def until(share: float) -> float | None:
-        return None if deadline is None else min(deadline, time.perf_counter() + share * seconds)
+        if deadline is None:
+            return None
+        return min(deadline - reserve_s, time.perf_counter() + share * seconds)
 
     candidates: dict[str, float] = {}
     best_actions, best_g, best_name = fallback_plan(model, state), math.inf, "fallback"
