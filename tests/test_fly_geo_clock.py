@@ -128,12 +128,13 @@ def test_with_slot_seconds_idle_and_move_slots_last_the_same_mission_time(tmp_pa
         assert SLOT_S <= d <= SLOT_S + 0.5, durations
     assert max(idle + moves) - min(idle + moves) <= 0.5
     print(f"idle slots {idle} s, move slots {moves} s")
-    # the AoI in seconds is A_m(n) * slot length, and G * slot / tau is the weighted mean
+    # the recording's AoI in seconds is A_m(n) * slot length; the summary's is over the flown
+    # durations, which the clock holds to the slot length within its 0.5 s: G * slot / tau nearly
     aoi = [(n, v) for n, (_, v) in sorted(times.items()) if n <= 5]
     assert all(v / SLOT_S == int(v / SLOT_S) >= 1 for _, v in aoi)
-    assert summary["weighted_mean_aoi_s"] == pytest.approx(summary["sum_aoi"] * SLOT_S / 5)
-    assert summary["aoi_seconds"]["1"]["mean"] == pytest.approx(sum(v for _, v in aoi) / 5)
-    assert summary["aoi_seconds"]["1"]["peak"] == max(v for _, v in aoi)
+    assert summary["weighted_mean_aoi_s"] == pytest.approx(summary["sum_aoi"] * SLOT_S / 5, rel=0.5 / SLOT_S)
+    assert summary["aoi_seconds"]["1"]["mean"] == pytest.approx(sum(v for _, v in aoi) / 5, rel=0.5 / SLOT_S)
+    assert summary["aoi_seconds"]["1"]["peak"] == pytest.approx(max(v for _, v in aoi), rel=0.5 / SLOT_S)
 
 
 @pytest.mark.parametrize(

@@ -73,7 +73,8 @@ class SlotLog:
     flown_cell: tuple[int, int]
     cost: float
     late: bool
-    mission_time_s: float
+    mission_time_s: float  # when it ended (the vehicle's clock)
+    started_s: float = 0.0  # when it began
 
 
 @dataclass
@@ -91,7 +92,7 @@ class FlightSummary:
     ferry_m: float = 0.0  # the ferry leg flown from home to the start cell (0: none), not charged in G
     route_latlon: list[list[float]] = field(default_factory=list)  # the route's cell centres [lat, lon]
     aoi_seconds: dict[str, dict[str, float]] = field(default_factory=dict)  # {node: {mean, peak}}
-    weighted_mean_aoi_s: float = 0.0  # G * slot_seconds / tau
+    weighted_mean_aoi_s: float = 0.0  # over the slots' flown durations; all on time: G * slot_seconds / tau
     slots: list[SlotLog] = field(default_factory=list)
 
     def to_json(self) -> dict:
@@ -412,6 +413,7 @@ class Flight:
                 states.append(state)
                 continue
             slot_start_ms = self.clock.last_ms  # the previous slot's end: the commands' time counts
+            slot_started_s = self.clock.seconds
             action = self.policy.act(state)
             move, node = model.decode_action(action)
             planned = model.cell_of(model.next_cell[model.cell_index(state.cell), move])
@@ -446,6 +448,7 @@ class Flight:
                     cost=cost,
                     late=not on_time,
                     mission_time_s=self.clock.seconds,
+                    started_s=slot_started_s,
                 )
             )
             if self.recorder is not None:
@@ -566,6 +569,9 @@ class Flight:
                 _, ferried = self._follow_reached(box, slot_to_seq[1], route[0], self._ferry_timeout_s())
                 if not ferried:
                     raise FlightError(f"ferry: the vehicle did not reach the start cell {list(route[0])}")
+            else:  # slot 1 starts at L_i at height, after the take-off, as in guided mode
+                self._follow_reached(box, slot_to_seq[1], route[0])
+            slot_started_s = self.clock.seconds
             for n in range(1, arrival + 1):
                 self.watchdog.slot = n
                 target_seq = slot_to_seq.get(n + 1)
@@ -587,8 +593,10 @@ class Flight:
                         cost=cost,
                         late=not reached,
                         mission_time_s=self.clock.seconds,
+                        started_s=slot_started_s,
                     )
                 )
+                slot_started_s = self.clock.seconds
                 if self.recorder is not None:
                     self.recorder.log_slot(
                         state,
@@ -676,7 +684,8 @@ class Flight:
                 states[-1], sum_aoi, mission_time_s=self.clock.seconds, vehicle_enu_m=enu, slot_s=self.slot_s
             )
         weights = [node.weight for node in self.scenario.nodes]
-        per_node, weighted_s = aoi_seconds(states, weights, self.model.tau, self.slot_s)
+        durations_s = [slot.mission_time_s - slot.started_s for slot in slots]  # the slots flown
+        per_node, weighted_s = aoi_seconds(states, weights, self.model.tau, self.slot_s, durations_s)
         return FlightSummary(
             sum_aoi=sum_aoi,
             predicted_sum_aoi=predicted,
