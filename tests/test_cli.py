@@ -145,7 +145,18 @@ def test_solve_paper_2_proves_82_and_its_actions_simulate_to_82(capsys, tmp_path
     assert code == 0
     result = json.loads(out)
     assert (result["sum_aoi"], result["method"], result["optimal"]) == (82, "exact", True)
-    assert set(result) == {"sum_aoi", "actions", "method", "optimal", "seconds"}
+    assert set(result) == {
+        "sum_aoi",
+        "actions",
+        "method",
+        "lower_bound",
+        "gap",
+        "lower_bound_method",
+        "optimal",
+        "seconds",
+        "lower_bound_seconds",
+    }
+    assert (result["lower_bound"], result["gap"]) == (82, 0.0)
     code, out, _ = run(
         capsys, "simulate", "paper-2", "--actions", actions_file(tmp_path, result["actions"]), "--json"
     )
@@ -162,6 +173,27 @@ def test_beam_on_paper_2_finds_at_best_the_optimum(capsys):
     code, out, _ = run(capsys, "solve", "paper-2", "--method", "beam", "--json")
     result = json.loads(out)
     assert code == 0 and result["method"] == "beam" and result["sum_aoi"] >= 82
+
+
+def test_solve_beam_json_gives_a_certified_bound_and_gap_and_optimal_only_where_they_meet(capsys):
+    """paper-4-tau30: the lower-bound search, pruned by the beam's G, finishes within the budget."""
+    code, out, _ = run(capsys, "solve", "paper-4-tau30", "--method", "beam", "--json")
+    result = json.loads(out)
+    assert code == 0 and result["method"] == "beam"
+    assert result["lower_bound"] == pytest.approx(96.0)  # the optimum (fig. 5b's exact bound)
+    assert result["gap"] == pytest.approx((result["sum_aoi"] - 96.0) / 96.0)
+    assert result["optimal"] == (result["sum_aoi"] == pytest.approx(96.0))
+    assert result["lower_bound_method"] == "exact"
+
+
+def test_solve_bound_states_must_be_a_positive_number():
+    result = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "solve", "paper-2", "--bound-states", "0"],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2
+    assert "--bound-states: expected a positive whole number, got '0'" in result.stderr
 
 
 def test_eval_reports_the_policy_mean_spread_and_episodes(capsys):

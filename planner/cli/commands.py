@@ -86,12 +86,15 @@ def cmd_simulate(args) -> int:
 
 def cmd_solve(args) -> int:
     from planner.policies.simulate import actions_as_pairs
+    from planner.search.lower_bound import certify
     from planner.search.solver import solve
 
     model = Model(load_scenario(args.scenario))
     started = time.perf_counter()
     solution = solve(model, method=args.method, time_limit_s=args.time_limit)
     seconds = time.perf_counter() - started
+    # a certified lower bound on G for every method: the plan is optimal only where they meet
+    cert = certify(model, solution.sum_aoi, solution.optimal, state_budget=args.bound_states)
     pairs = actions_as_pairs(model, solution.actions)
     if args.json:
         _print_json(
@@ -99,15 +102,23 @@ def cmd_solve(args) -> int:
                 "sum_aoi": solution.sum_aoi,
                 "actions": pairs,
                 "method": solution.method,
-                "optimal": solution.optimal,
+                "lower_bound": cert.lower_bound,
+                "gap": cert.gap,
+                "lower_bound_method": cert.method,
+                "optimal": cert.optimal,
                 "seconds": seconds,
+                "lower_bound_seconds": cert.seconds,
             }
         )
         return 0
-    kind = "optimal" if solution.optimal else "best found (not proved optimal)"
+    kind = "optimal" if cert.optimal else "best found (not proved optimal)"
     print(
         f"{model.scenario.name}: sum-AoI G = {_fmt(solution.sum_aoi)}, {kind}, "
         f"{solution.method} in {seconds:.3f} s"
+    )
+    print(
+        f"certified lower bound {_fmt(cert.lower_bound)} ({cert.method}, {cert.seconds:.3f} s): "
+        f"gap {100.0 * cert.gap:.2f}%"
     )
     print("actions: " + json.dumps(pairs))
     return 0

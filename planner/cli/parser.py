@@ -19,6 +19,7 @@ from planner.cli.commands import (
 )
 from planner.experiments.reproduce import FIGURES as REPRODUCE_FIGURES
 from planner.learning.train_args import add_train_arguments
+from planner.search.lower_bound import DEFAULT_STATE_BUDGET as LOWER_BOUND_STATES
 
 
 def _add_recording_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,6 +53,16 @@ def _add_pool_arguments(p: argparse.ArgumentParser) -> None:
         help="run the trials as Ray tasks: auto (the running cluster), ray://HOST:PORT "
         "(Ray Client) or local (start Ray here); needs the ray extra",
     )
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    return value
 
 
 def _home(text: str):
@@ -130,7 +141,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="give up the exact search after this long (default: no limit)",
     )
     p.add_argument(
-        "--json", action="store_true", help="print {sum_aoi, actions, method, optimal, seconds} as JSON"
+        "--bound-states",
+        type=_positive_int,
+        default=LOWER_BOUND_STATES,
+        metavar="N",
+        help="states the lower-bound search may expand when the plan is not proved optimal "
+        f"(default {LOWER_BOUND_STATES:,})",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print {sum_aoi, actions, method, lower_bound, gap, lower_bound_method, optimal, "
+        "seconds, lower_bound_seconds} as JSON",
     )
     p.set_defaults(func=cmd_solve)
 

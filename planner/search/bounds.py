@@ -124,15 +124,24 @@ class LowerBound:
         return bound
 
     # --- dual (Lagrangian) relaxation ------------------------------------------------------------
-    def add_dual(self, root: State, deadline: float | None = None, refine: bool = False) -> None:
+    def add_dual(
+        self,
+        root: State,
+        deadline: float | None = None,
+        refine: bool = False,
+        table_entries: int = RELAXED_TABLE_ENTRIES,
+        keep: bool = True,
+    ) -> float:
         """Build the dual tables for states after `root`, with mu maximising the bound at `root`:
         one price for all nodes; with `refine`, prices refined node by node, and more tables at
-        prices around them (states deeper in the search may be bounded best by another)."""
+        prices around them (states deeper in the search may be bounded best by another).
+        Returns the dual bound at `root` itself (cost units, -inf if the cap leaves nothing to
+        relax); `keep` False builds no tables (only that value), `table_entries` sizes the cap."""
         model = self.model
-        cap = max(1, int(round((RELAXED_TABLE_ENTRIES / model.num_cells) ** (1.0 / self.m))))
+        cap = max(1, int(round((table_entries / model.num_cells) ** (1.0 / self.m))))
         caps = np.minimum(model.aoi_max, cap)
         if int(np.prod(caps)) < 2:
-            return
+            return -math.inf
         relaxed = _RelaxedProblem(model, self.weights, caps)
         root_cell = np.array([model.cell_index(root.cell)])
         spare = np.asarray(root.battery, dtype=np.float64)
@@ -172,11 +181,16 @@ class LowerBound:
                         break
             if not improved:
                 step /= 2
+        # the root's own cost above the cap is exact (uncapped_excess), as in dual_bound
+        at_root = best + float(relaxed.uncapped_excess(np.asarray(root.aoi)[None, :])[0])
+        if not keep:
+            return at_root
         self.relaxed, self.first_slot = relaxed, root.slot
         self.duals = [
             (mu * f, relaxed.solve(mu * f, root.slot, deadline, keep=True))
             for f in ((1.0,) + DUAL_SPREAD if refine else (1.0,))
         ]
+        return at_root
 
     def dual_bound(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
         """The dual relaxation's bound for each state, the best of its tables (float)."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,6 +106,8 @@ class _Search:
     width: int | None
     best_cost: float  # states that cannot get below this are pruned
     deadline: float | None
+    # called with (slot, cost + bound of the states kept, best_cost, their count) for each slot
+    on_layer: Callable[[int, np.ndarray, float, int], None] | None = None
 
     def run(self) -> tuple[list[int] | None, float, bool, int]:
         """(actions or None if nothing beat best_cost, their cost, no state dropped by width, expanded)."""
@@ -173,6 +176,8 @@ class _Search:
             # prune by bound: cost so far + lower bound on the cost to go must beat the best known
             score = child_cost + self.bound(slot + 1, child_cell, child_aoi, child_battery)
             pick = np.flatnonzero(score < self.best_cost + tol)
+            if self.on_layer is not None:
+                self.on_layer(slot + 1, score[pick], self.best_cost, len(pick))
             if self.width is None and len(pick) > EXACT_STATE_LIMIT:
                 raise SolverTimeout(
                     f"the exact search would need more than {EXACT_STATE_LIMIT:,} "

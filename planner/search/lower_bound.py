@@ -1,0 +1,245 @@
+"""Certified lower bounds on the optimum of G (eq. 7): `certified_lower_bound`.
+
+A lower bound is certified when no schedule of the scenario can have a smaller G. Three sources,
+each sound, the largest wins:
+- "relaxation": `LowerBound` (planner/search/bounds.py) at the children of s(1): the rank
+  relaxation (one update per slot, energy-reachable updates per node) and the Lagrangian dual of
+  the batteries (eq. 5) solved as a DP over cells and capped AoI;
+- "search": the exact search (planner/search/solver.py) run for a state budget. Every schedule
+  passes through a state of each slot it reaches, or through one that dominates it, or was pruned
+  because cost so far + bound >= the best G known, or arrived earlier; so at each slot
+  min(best G closed so far, min over the slot's states of cost so far + bound) bounds the optimum,
+  and the bound is the largest over the slots the search reached;
+- "exact": the search finished: the value is the optimum itself (and `optimum` its schedule).
+The gap of a plan with G is (G - value) / value.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.search.bounds import LowerBound, _Expired, cost_units
+from planner.search.solver import (
+    DEFAULT_BEAM_WIDTH,
+    EXACT_STATE_LIMIT,
+    Solution,
+    SolverTimeout,
+    _Search,
+    _sum_aoi_from,
+    _two_beams,
+    _upper_units,
+)
+from twin.model import Model, State
+
+# States the exact search may expand before it stops and reports its frontier bound: a few minutes
+# on one core for the paper's instances.
+DEFAULT_STATE_BUDGET = 2_000_000
+# Entries of the one-slot table of the wider dual relaxation at the root (AoI capped at 17 for the
+# paper's 3 nodes on 121 cells, against 11 in the search's tables): past 16 the cap no longer
+# binds on paper-4-tau100 (measured: 490.1 at 150k entries, 553.2 at 500k and at 2M).
+WIDE_TABLE_ENTRIES = 600_000
+# Relative margin taken off bounds computed in floating point (irrational weights).
+FLOAT_MARGIN = 1e-9
+
+
+@dataclass(frozen=True)
+class LowerBoundResult:
+    """A certified lower bound on G from `state` (default s(1)) and how it was obtained."""
+
+    value: float  # no schedule has a smaller G
+    method: str  # "exact", "search" or "relaxation" (see the module docstring)
+    seconds: float
+    states_expanded: int
+    optimum: Solution | None  # the optimal schedule, when method is "exact"
+    best: Solution | None  # the best schedule the searches found (None if an upper_bound pruned all)
+
+
+def gap(sum_aoi: float, lower_bound: float) -> float:
+    """(G - lower bound) / lower bound: how far above a certified bound a plan can be at most."""
+    if lower_bound <= 0:
+        return math.inf if sum_aoi > lower_bound else 0.0
+    return max(0.0, (sum_aoi - lower_bound) / lower_bound)
+
+
+def meets(sum_aoi: float, lower_bound: float) -> bool:
+    """Whether a plan's G equals the certified bound (up to float rounding): it is optimal."""
+    return sum_aoi <= lower_bound + 1e-9 * max(1.0, abs(lower_bound))
+
+
+class _Stop(Exception):
+    """The state budget or the time limit was reached: the bound so far stands."""
+
+
+def _root_relaxation(model: Model, state: State, bound: LowerBound) -> float:
+    """c(state) + the least over the feasible actions of the next state's bound (cost units)."""
+    here = float(np.asarray(state.aoi) @ bound.weights)
+    best = math.inf
+    children = []
+    for action in model.feasible_actions(state):
+        child, _ = model.step(state, action, check=False)
+        if model.arrived(child) or model.done(child):
+            best = min(best, here + _tail_units(model, child, bound))
+        else:
+            children.append(child)
+    if children:
+        cells = np.array([model.cell_index(c.cell) for c in children])
+        aois = np.array([c.aoi for c in children], dtype=np.int64)
+        batteries = np.array([c.battery for c in children], dtype=np.int64)
+        values = bound(children[0].slot, cells, aois, batteries)
+        best = min(best, here + float(np.min(values)))
+    return best
+
+
+def _tail_units(model: Model, state: State, bound: LowerBound) -> float:
+    """The deterministic rest after arrival (Model.tail_cost) in cost units."""
+    if state.slot > model.tau:
+        return 0.0
+    return float(
+        sum(
+            bound.weights[j] * model.aoi_run_total[j, a, model.tau - state.slot + 1]
+            for j, a in enumerate(state.aoi)
+        )
+    )
+
+
+def certified_lower_bound(
+    model: Model,
+    state: State | None = None,
+    *,
+    time_limit_s: float | None = None,
+    state_budget: int | None = DEFAULT_STATE_BUDGET,
+    upper_bound: float | None = None,
+    beam_width: int = DEFAULT_BEAM_WIDTH,
+    wide_relaxation: bool = True,
+) -> LowerBoundResult:
+    """A certified lower bound on the least G from `state` (default s(1)): no schedule is better.
+
+    Runs the beam searches of `beam_width` for an incumbent (or takes `upper_bound`, the G of a
+    schedule known to exist), builds `LowerBound` with its dual tables, then the exact search,
+    which stops after `state_budget` states expanded (None: no budget), when one slot would need
+    more than EXACT_STATE_LIMIT states, or at `time_limit_s` (None: none), keeping the best bound
+    of the slots it reached (module docstring). When it stopped, with `wide_relaxation`, the dual
+    relaxation at the root once more with WIDE_TABLE_ENTRIES (seconds to a minute at tau = 100).
+    Deterministic for a given budget when no time limit stops it. `value` is in units of G; when
+    the search finishes, method is "exact" and `value` is the optimum (found by this search, or
+    `upper_bound` itself when nothing beat it)."""
+    started = time.perf_counter()
+    state = state or model.initial_state()
+    deadline = None if time_limit_s is None else started + time_limit_s
+    weights, unit, integral = cost_units(model)
+    if model.done(state) or model.arrived(state):
+        actions = [model.encode_action("I", 0)] * (model.tau - state.slot + 1)
+        g = _sum_aoi_from(model, state, actions)
+        solution = Solution(g, actions, "exact", True, time.perf_counter() - started, 0)
+        return LowerBoundResult(g, "exact", solution.seconds, 0, solution, solution)
+    bound = LowerBound(model, weights)
+    best_value = _root_relaxation(model, state, bound)
+    method = "relaxation"
+    expanded = 0
+    incumbent: Solution | None = None
+
+    def result(value_units: float, how: str, optimum: Solution | None = None) -> LowerBoundResult:
+        value = value_units * unit
+        if not integral:
+            value -= FLOAT_MARGIN * max(1.0, abs(value))
+        if how == "exact":  # the optimum itself, G recomputed from its schedule (or the given bound)
+            value = optimum.sum_aoi if optimum is not None else upper_bound
+        if incumbent is not None:  # a bound above an existing schedule's G is impossible
+            value = min(value, incumbent.sum_aoi)
+        if upper_bound is not None:
+            value = min(value, upper_bound)
+        return LowerBoundResult(value, how, time.perf_counter() - started, expanded, optimum, incumbent)
+
+    def solution(actions: list[int], how: str) -> Solution:
+        g = _sum_aoi_from(model, state, actions)
+        return Solution(g, actions, how, how == "exact", time.perf_counter() - started, expanded)
+
+    try:
+        if upper_bound is None:
+            actions, best_units, complete, expanded = _two_beams(
+                model, state, bound, beam_width, math.inf, deadline, refine=True
+            )
+            incumbent = solution(actions, "exact" if complete else "beam")
+            if complete:  # the width never bound: the beam search was exhaustive
+                return result(best_units, "exact", incumbent)
+        else:
+            bound.add_dual(state, deadline, refine=True)
+            best_units = _upper_units(upper_bound, unit, integral)
+    except _Expired:
+        return result(best_value, method)
+    best_value = max(best_value, _root_relaxation(model, state, bound))
+    frontier = [best_value]
+
+    def on_layer(slot: int, scores: np.ndarray, best_cost: float, states: int) -> None:
+        layer = min(float(best_cost), float(scores.min()) if len(scores) else math.inf)
+        frontier[0] = max(frontier[0], layer)
+        if state_budget is not None and expanded + search_expanded[0] + states > state_budget:
+            raise _Stop
+        if states > EXACT_STATE_LIMIT or (deadline is not None and time.perf_counter() > deadline):
+            raise _Stop
+        search_expanded[0] += states
+
+    search_expanded = [0]
+    search = _Search(model, state, bound, None, best_units, deadline, on_layer=on_layer)
+    try:
+        actions, final_units, _, more = search.run()
+    except (_Stop, _Expired, SolverTimeout):
+        expanded += search_expanded[0]
+        stopped = min(frontier[0], search.best_cost)
+        wide = -math.inf
+        try:  # the dual relaxation again with a larger AoI cap, at the root only
+            if wide_relaxation:
+                wide = LowerBound(model, weights).add_dual(
+                    state, deadline, table_entries=WIDE_TABLE_ENTRIES, keep=False
+                )
+        except _Expired:
+            pass
+        if wide > stopped:
+            return result(min(wide, search.best_cost), "relaxation")
+        return result(stopped, "search")
+    expanded += more
+    if actions is not None:
+        incumbent = solution(actions, "exact")
+        return result(final_units, "exact", incumbent)
+    if incumbent is not None:  # nothing beat the beam searches' schedule: it was optimal
+        incumbent = Solution(incumbent.sum_aoi, incumbent.actions, "exact", True, incumbent.seconds, expanded)
+        return result(final_units, "exact", incumbent)
+    return result(final_units, "exact")  # nothing beat upper_bound: it is the optimum
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """A plan's G against a certified lower bound: `optimal` only where they meet."""
+
+    sum_aoi: float
+    lower_bound: float
+    gap: float  # (sum_aoi - lower_bound) / lower_bound
+    optimal: bool
+    method: str  # how the bound was obtained ("exact", "search", "relaxation")
+    seconds: float
+
+
+def certify(
+    model: Model,
+    sum_aoi: float,
+    proven_optimal: bool = False,
+    *,
+    time_limit_s: float | None = None,
+    state_budget: int | None = DEFAULT_STATE_BUDGET,
+) -> Certificate:
+    """The certified lower bound and gap of a plan with G `sum_aoi` from s(1) (a schedule proven
+    optimal is its own bound); the search prunes by `sum_aoi`, so it proves the plan optimal when
+    nothing can beat it."""
+    if proven_optimal:
+        return Certificate(sum_aoi, sum_aoi, 0.0, True, "exact", 0.0)
+    found = certified_lower_bound(
+        model, time_limit_s=time_limit_s, state_budget=state_budget, upper_bound=sum_aoi
+    )
+    value = min(found.value, sum_aoi)
+    return Certificate(
+        sum_aoi, value, gap(sum_aoi, value), meets(sum_aoi, value), found.method, found.seconds
+    )

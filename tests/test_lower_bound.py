@@ -1,0 +1,97 @@
+"""Certified lower bounds: never above the optimum, the optimum when the search finishes, gaps."""
+
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_solver import exhaustive_cost_to_go, small_scenarios
+
+from planner.policies.base import run_episode
+from planner.policies.baselines import DistancePolicy
+from planner.search.lower_bound import certified_lower_bound, certify, gap, meets
+from planner.search.solver import solve_beam, solve_exact
+from twin.model import Model, State
+from twin.scenario import load_scenario
+
+
+def no_update_g(model: Model) -> float:
+    """G of the distance-based policy: a schedule that exists, usually far from the optimum."""
+    return run_episode(model, DistancePolicy())[0]
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios(), st.sampled_from([0, 1, 5, 30, None]), st.booleans())
+def test_lower_bound_never_exceeds_the_exact_optimum(scenario, budget, pruned_by_poor_plan):
+    """Every source (relaxation at budget 0, a search stopped after a few states, the finished
+    search) is sound; a one-state beam and a poor incumbent leave the search real work to do."""
+    model = Model(scenario)
+    optimum = exhaustive_cost_to_go(model)(model.initial_state())
+    upper = no_update_g(model) if pruned_by_poor_plan else None
+    found = certified_lower_bound(model, state_budget=budget, upper_bound=upper, beam_width=1)
+    assert found.value <= optimum + 1e-9
+    assert found.method in ("exact", "search", "relaxation")
+    if found.method == "exact":
+        assert found.value == pytest.approx(optimum, rel=1e-9, abs=1e-9)
+    if found.best is not None:
+        assert found.best.sum_aoi >= optimum - 1e-9
+        assert model.sum_aoi(model.complete(found.best.actions)) == pytest.approx(found.best.sum_aoi)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios())
+def test_unbounded_search_finds_the_optimum_and_its_schedule(scenario):
+    model = Model(scenario)
+    optimum = exhaustive_cost_to_go(model)(model.initial_state())
+    found = certified_lower_bound(model, state_budget=None, beam_width=1)
+    assert found.method == "exact"
+    assert found.value == pytest.approx(optimum, rel=1e-9, abs=1e-9)
+    assert found.optimum is not None and found.optimum.optimal
+    assert model.sum_aoi(model.complete(found.optimum.actions)) == pytest.approx(optimum, abs=1e-9)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios())
+def test_certify_calls_a_plan_optimal_only_where_it_meets_the_bound(scenario):
+    model = Model(scenario)
+    optimum = exhaustive_cost_to_go(model)(model.initial_state())
+    poor = no_update_g(model)
+    cert = certify(model, poor, state_budget=None)
+    assert cert.lower_bound == pytest.approx(optimum, rel=1e-9, abs=1e-9)
+    assert cert.optimal == math.isclose(poor, optimum, rel_tol=1e-9, abs_tol=1e-9)
+    assert cert.gap == pytest.approx(gap(poor, cert.lower_bound))
+    assert cert.gap >= 0
+
+
+def test_gap_and_meets():
+    assert gap(110.0, 100.0) == pytest.approx(0.10)
+    assert gap(100.0, 100.0) == 0.0
+    assert meets(96.0, 96.0) and not meets(97.0, 96.0)
+    assert gap(1.0, 0.0) == math.inf
+
+
+def test_paper_2_bound_is_its_optimum_82():
+    found = certified_lower_bound(Model(load_scenario("paper-2")))
+    assert (found.value, found.method) == (82, "exact")
+
+
+def test_scenario_4_tau_20_stopped_search_bounds_below_the_optimum_158_thirds():
+    """A budget too small to finish: the frontier bound is below the optimum, and grows with the budget."""
+    model = Model(load_scenario("paper-4-tau20"))
+    optimum = 158 / 3  # proven by test_solver's test_scenario_4_tau_20_exact_optimum
+    beam = solve_beam(model, width=20).sum_aoi
+    small = certified_lower_bound(model, state_budget=200, upper_bound=beam)
+    larger = certified_lower_bound(model, state_budget=5_000, upper_bound=beam)
+    assert small.method == "search" and larger.method in ("search", "exact")
+    assert small.value <= larger.value <= optimum + 1e-9
+    assert small.value > 0.9 * optimum  # the dual relaxation alone is within 10% here
+
+
+def test_a_state_after_arrival_is_its_own_bound():
+    model = Model(load_scenario("paper-2"))
+    actions = solve_exact(model).actions
+    states, _ = model.rollout(actions)
+    arrived: State = next(s for s in states if model.arrived(s))
+    found = certified_lower_bound(model, arrived)
+    assert found.method == "exact"
+    assert found.value == pytest.approx(model.tail_cost(arrived))
