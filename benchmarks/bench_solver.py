@@ -1,17 +1,26 @@
-"""Exact solver and beam search times on the paper's scenarios, with the baselines' G beside them.
+"""Exact solver and beam search times on the paper's scenarios, the baselines' G, and per instance of
+scenarios 3-5 the best known G against a certified lower bound.
 
 Run: .venv/bin/python benchmarks/bench_solver.py [--time-limit S] [--width W] [--episodes N]
+     [--bound-states N] [--figures DIR] [--only certified] [--out FILE]
 Prints, one line per instance:
 - the exact optimum and its time on scenarios 1 and 2, and on scenario 4 by tau, each with a
   limit of S seconds ("solved in X s", or the reason it gave up);
 - the beam search's G and time (width W) on every instance of scenarios 3, 4 and 5;
-- beside them, the distance-based policy's G and the random walk's mean G over N episodes.
-Times are wall clock on whatever else the machine is running.
+- beside them, the distance-based policy's G and the random walk's mean G over N episodes;
+- the certified table: per instance of scenarios 3-5, the best G known (the least of the beam
+  search's, the DQN's in DIR/fig5*.csv, and the lower-bound search's own plans), its method, the
+  certified lower bound (`certified_lower_bound` with a budget of N states, pruned by the best
+  G), how the bound was obtained, the gap (G - bound) / bound and the seconds the bound took.
+  With --out FILE the table is also written there as markdown (benchmarks/results/).
+Times are wall clock on whatever else the machine is running (the load is printed).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import os
 import statistics
 import sys
 import time
@@ -21,9 +30,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner.policies.base import run_episode  # noqa: E402
 from planner.policies.baselines import DistancePolicy, RandomWalkPolicy  # noqa: E402
+from planner.search.lower_bound import DEFAULT_STATE_BUDGET, certified_lower_bound, gap  # noqa: E402
 from planner.search.solver import DEFAULT_BEAM_WIDTH, SolverTimeout, solve_beam, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import PRESETS  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def names(prefix: str) -> list[str]:
@@ -62,6 +74,80 @@ def beam_line(name: str, width: int, episodes: int) -> str:
     )
 
 
+def figure_g(figures: Path) -> dict[str, dict[str, float]]:
+    """scenario -> {column: G} from the reproduced Fig. 5 tables (DQN and the beam's 'bound')."""
+    known: dict[str, dict[str, float]] = {}
+    for path in sorted(figures.glob("fig5*.csv")):
+        with path.open(newline="") as f:
+            for row in csv.DictReader(f):
+                g = known.setdefault(row["scenario"], {})
+                if row.get("DQN"):
+                    g["dqn (docs/figures)"] = float(row["DQN"])
+                if row.get("bound"):  # the G of a schedule the exact or beam search found
+                    g[f"{row['bound method']} (docs/figures)"] = float(row["bound"])
+    return known
+
+
+def certified_row(name: str, known: dict[str, float], width: int | None, budget: int) -> list:
+    """[scenario, best G, method, lower bound, bound method, gap, seconds] of one instance."""
+    model = Model(PRESETS[name])
+    started = time.perf_counter()
+    candidates = dict(known)
+    if width is not None:
+        candidates["beam"] = solve_beam(model, width=width).sum_aoi
+    method, best = min(candidates.items(), key=lambda kv: kv[1])
+    found = certified_lower_bound(model, state_budget=budget, upper_bound=best)
+    if found.method == "exact":  # the search finished: its value is the optimum
+        if found.value < best - 1e-9:
+            method, best = "exact", found.value
+        else:
+            method = f"{method}, proved optimal"
+    seconds = time.perf_counter() - started
+    return [name, best, method, found.value, found.method, gap(best, found.value), seconds]
+
+
+def certified_table(args) -> list[list]:
+    known = figure_g(Path(args.figures)) if args.figures else {}
+    width = None if args.no_beam else args.width
+    print(
+        f"-- certified lower bounds, scenarios 3-5 (budget {args.bound_states:,} states; "
+        f"best G of {'the beam, ' if width else ''}the lower-bound search"
+        f"{', ' + args.figures if known else ''}); load {os.getloadavg()[0]:.2f}"
+    )
+    print(
+        f"{'scenario':<16} {'best G':>9}  {'method':<32} {'lower bound':>11}  {'bound by':<10} "
+        f"{'gap':>7} {'s':>7}",
+        flush=True,
+    )
+    rows = []
+    for name in names("paper-3-") + names("paper-4-") + names("paper-5-"):
+        if args.instances and name not in args.instances:
+            continue
+        row = certified_row(name, known.get(name, {}), width, args.bound_states)
+        rows.append(row)
+        print(
+            f"{row[0]:<16} {row[1]:9.2f}  {row[2]:<32} {row[3]:11.2f}  {row[4]:<10} "
+            f"{100 * row[5]:6.2f}% {row[6]:7.1f}   (load {os.getloadavg()[0]:.2f})",
+            flush=True,
+        )
+    return rows
+
+
+def markdown(rows: list[list], args) -> str:
+    lines = [
+        f"Certified lower bounds (benchmarks/bench_solver.py --only certified --bound-states "
+        f"{args.bound_states}{' --figures ' + args.figures if args.figures else ''}"
+        f"{' --no-beam' if args.no_beam else ''}); seconds are wall clock, load average at the "
+        f"end {os.getloadavg()[0]:.2f}.",
+        "",
+        "| scenario | best G | method | lower bound | bound by | gap | seconds |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, best, method, lb, how, g, s in rows:
+        lines.append(f"| {name} | {best:.2f} | {method} | {lb:.2f} | {how} | {100 * g:.2f}% | {s:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -76,19 +162,42 @@ def main(argv: list[str] | None = None) -> int:
         default=1000,
         help="random-walk episodes per instance (default 1000, as the paper)",
     )
+    parser.add_argument(
+        "--bound-states",
+        type=int,
+        default=DEFAULT_STATE_BUDGET,
+        help=f"states the lower-bound search may expand per instance (default {DEFAULT_STATE_BUDGET:,})",
+    )
+    parser.add_argument(
+        "--figures",
+        default=str(ROOT / "docs" / "figures"),
+        help="where fig5*.csv give the DQN's G as candidates for the best G ('' for none)",
+    )
+    parser.add_argument(
+        "--no-beam", action="store_true", help="certified table: take no fresh beam search as a candidate"
+    )
+    parser.add_argument("--only", choices=["certified"], default=None, help="only the certified table")
+    parser.add_argument("--instances", nargs="*", default=None, help="certified table: only these presets")
+    parser.add_argument("--out", default=None, help="also write the certified table as markdown here")
     args = parser.parse_args(argv)
 
-    print(f"-- exact optimum, {args.time_limit:g} s limit each")
-    largest = "none"
-    for name in names("paper-1-") + ["paper-2"] + names("paper-4-"):
-        line, solved = exact_line(name, args.time_limit)
-        print(line, flush=True)
-        if solved and name.startswith("paper-4-"):
-            largest = name
-    print(f"largest scenario-4 instance solved exactly within {args.time_limit:g} s: {largest}")
-    print(f"-- beam search (width {args.width}) and the baselines")
-    for name in names("paper-3-") + names("paper-4-") + names("paper-5-"):
-        print(beam_line(name, args.width, args.episodes), flush=True)
+    if args.only is None:
+        print(f"-- exact optimum, {args.time_limit:g} s limit each")
+        largest = "none"
+        for name in names("paper-1-") + ["paper-2"] + names("paper-4-"):
+            line, solved = exact_line(name, args.time_limit)
+            print(line, flush=True)
+            if solved and name.startswith("paper-4-"):
+                largest = name
+        print(f"largest scenario-4 instance solved exactly within {args.time_limit:g} s: {largest}")
+        print(f"-- beam search (width {args.width}) and the baselines")
+        for name in names("paper-3-") + names("paper-4-") + names("paper-5-"):
+            print(beam_line(name, args.width, args.episodes), flush=True)
+    rows = certified_table(args)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(markdown(rows, args))
+        print(f"wrote {args.out}")
     return 0
 
 

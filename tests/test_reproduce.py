@@ -80,14 +80,21 @@ def test_fig5_tables_hold_the_sweep_g_of_every_policy(quick, name, axis, values)
         g = stored[r["scenario"]]["sum_aoi"]
         for policy, column in (("dqn", "DQN"), ("distance", "distance"), ("random", "random")):
             assert float(r[column]) == pytest.approx(g[policy], abs=0.005)
-        assert float(r["bound"]) == pytest.approx(stored[r["scenario"]]["bound"], abs=0.005)
+        # the best known plan is at least as good as the bound job's and the DQN's; the certified
+        # lower bound lies below it
+        best = float(r["best known"])
+        assert best <= stored[r["scenario"]]["bound"] + 0.005 and best <= float(r["DQN"]) + 0.005
+        assert float(r["lower bound"]) <= best + 0.005
 
 
 def test_fig5b_exact_bound_is_the_known_optimum(quick):
     out, _ = quick
     table = {r["scenario"]: r for r in rows_of(out / "fig5b.csv")}
-    assert table["paper-4-tau10"]["bound method"] == "exact"
-    assert float(table["paper-4-tau10"]["bound"]) == pytest.approx(20.67, abs=0.005)
+    assert table["paper-4-tau10"]["best known method"] == "exact"
+    assert float(table["paper-4-tau10"]["best known"]) == pytest.approx(20.67, abs=0.005)
+    # the lower-bound search finishes on tau = 10: the bound is the optimum, the gap zero
+    assert float(table["paper-4-tau10"]["lower bound"]) == pytest.approx(20.67, abs=0.005)
+    assert table["paper-4-tau10"]["best known gap to lower bound"] == "+0.0%"
 
 
 def test_a_second_run_resumes_the_stored_sweeps(quick):

@@ -129,9 +129,21 @@ def test_metrics_csv_has_one_row_per_greedy_evaluation(tmp_path):
     rows = metrics_rows(tmp_path)
     assert [int(r["env_steps"]) for r in rows] == [512, 1024, 1536, 2048]
     assert {r["bound"] for r in rows} == {"82.0"}
+    assert {r["lower_bound"] for r in rows} == {"82.0"}  # proven optimal: its own bound
     best = [float(r["best_sum_aoi"]) for r in rows]
     assert best == sorted(best, reverse=True)
     assert best[-1] == min(float(r["sum_aoi"]) for r in rows)
+
+
+def test_a_best_known_plan_not_proven_optimal_gets_a_certified_bound_below_it():
+    from planner.learning.train import certified_bound
+    from twin.model import Model
+
+    model = Model(PRESETS["paper-4-tau20"])  # optimum 158/3, proven in test_solver
+    lower = certified_bound(model, (60.0, False))
+    assert 0.9 * 158 / 3 < lower <= 158 / 3 + 1e-9
+    assert certified_bound(model, (158 / 3, True)) == 158 / 3
+    assert certified_bound(model, (None, False)) is None
 
 
 def test_epsilon_is_one_before_learning_then_decays_linearly():

@@ -4,7 +4,7 @@
 | ------- | ------------------------------------------------------------------------ | -------------- |
 | `fig3`  | DQN convergence on paper-1-y5..y10, the exact optimum as a line         | 6 scenarios x 5 seeds |
 | `fig4`  | the DQN's paper-2 route on the grid, its scheduled updates marked       | paper-2 x 5 seeds |
-| `fig5a` | G of DQN, distance-based, random walk and the bound against e_max       | paper-3-*      |
+| `fig5a` | G of DQN, distance, random walk, best known plan, certified lower bound vs e_max | paper-3-* |
 | `fig5b` | the same against the horizon tau                                        | paper-4-*      |
 | `fig5c` | the same against the spread k of the nodes                              | paper-5-*      |
 
@@ -16,6 +16,7 @@ run resumes where it stopped (the sweep database in OUT/sweeps/FIGURE/ keeps fin
 from __future__ import annotations
 
 import csv
+import math
 import re
 import statistics
 import sys
@@ -30,6 +31,10 @@ DEFAULT_OUT = Path("reproduce")
 # the greedy G of the default preset improves by a few percent per extra minute (measured on
 # paper-4-tau100: 655 at 250k steps, 634 at 970k).
 FIG5_STEPS_PER_SLOT = 3_000
+# States the lower-bound search of each Fig. 5 instance expands (certified_lower_bound); the quick
+# run only takes the relaxations and a short search.
+FIG5_BOUND_STATES = 2_000_000
+FIG5_BOUND_STATES_QUICK = 5_000
 RANDOM_EPISODES = 1_000
 QUICK = {"steps": 1_500, "random_episodes": 20, "seeds": 1}
 # Colours and markers of a policy in every figure.
@@ -37,7 +42,8 @@ STYLE = {
     "dqn": ("tab:blue", "o", "DQN"),
     "distance": ("tab:orange", "s", "distance-based"),
     "random": ("tab:green", "^", "random walk"),
-    "bound": ("black", "", "exact / beam"),
+    "best": ("black", "", "best known plan"),
+    "lower_bound": ("tab:red", "", "certified lower bound"),
 }
 
 
@@ -46,7 +52,7 @@ class Figure:
     name: str
     title: str
     spec: Callable[[bool], dict]  # quick -> sweep spec (as parsed from YAML)
-    render: Callable[[list[dict], Path], str]  # rows, out dir -> markdown
+    render: Callable[[list[dict], Path, bool], str]  # rows, out dir, quick -> markdown
 
 
 def _paper1(quick: bool) -> dict:
@@ -147,7 +153,7 @@ def _curve(row: dict) -> list[tuple[int, float, float]]:
         return [(int(r["env_steps"]), float(r["wall_s"]), float(r["sum_aoi"])) for r in csv.DictReader(f)]
 
 
-def render_fig3(rows: list[dict], out: Path) -> str:
+def render_fig3(rows: list[dict], out: Path, quick: bool = False) -> str:
     """Greedy G against environment steps per scenario and seed, the exact optimum dashed."""
     plt = _pyplot()
     groups = _by_scenario(rows)
@@ -215,7 +221,7 @@ def _median(values: list[float], fmt: str) -> str:
     return fmt.format(statistics.median(values)) if values else "not reached"
 
 
-def render_fig4(rows: list[dict], out: Path) -> str:
+def render_fig4(rows: list[dict], out: Path, quick: bool = False) -> str:
     """The best seed's greedy route on the grid: start, final, nodes, and the scheduled updates."""
     from planner.learning.dqn import DQNPolicy
     from planner.policies.base import run_episode
@@ -312,21 +318,24 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
         scenario = load_scenario(row["scenario"])
         return float(scenario.tau if axis == "tau" else scenario.nodes[0].battery_quanta)
 
-    def render(rows: list[dict], out: Path) -> str:
+    def render(rows: list[dict], out: Path, quick: bool = False) -> str:
         plt = _pyplot()
         points = []
         for scenario, group in _by_scenario(rows).items():
             g = {p: statistics.median(r["sum_aoi"][p] for r in group) for p in ("dqn", "distance", "random")}
-            points.append((x_of(group[0]), scenario, g, group[0]["bound"], group[0]["bound_method"]))
+            best, method, lower = _best_and_lower_bound(scenario, group, quick)
+            points.append((x_of(group[0]), scenario, g, best, method, lower))
         points.sort()
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         xs = [p[0] for p in points]
         for policy in ("dqn", "distance", "random"):
             colour, marker, text = STYLE[policy]
             ax.plot(xs, [p[2][policy] for p in points], marker=marker, color=colour, label=text)
-        colour, _, _ = STYLE["bound"]
+        colour, _, text = STYLE["best"]
         methods = sorted({p[4] for p in points})
-        ax.plot(xs, [p[3] for p in points], "--", color=colour, label=f"bound ({', '.join(methods)})")
+        ax.plot(xs, [p[3] for p in points], "--", color=colour, label=f"{text} ({', '.join(methods)})")
+        colour, _, text = STYLE["lower_bound"]
+        ax.plot(xs, [p[5] for p in points], ":", color=colour, label=text)
         if log:
             ax.set_xscale("log", base=2)
         ax.set(xlabel=label, ylabel="G (weighted sum AoI)")
@@ -341,14 +350,16 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
             "DQN",
             "distance",
             "random",
-            "bound",
-            "bound method",
+            "best known",
+            "best known method",
+            "lower bound",
             "DQN below distance",
             "DQN below random",
-            "DQN gap to bound",
+            "DQN gap to lower bound",
+            "best known gap to lower bound",
         ]
         table = []
-        for x, scenario, g, bound, method in points:
+        for x, scenario, g, best, method, lower in points:
             table.append(
                 [
                     f"{x:g}",
@@ -356,11 +367,13 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
                     _g(g["dqn"]),
                     _g(g["distance"]),
                     _g(g["random"]),
-                    _g(bound),
+                    _g(best),
                     method,
+                    _g(lower),
                     _percent(g["dqn"], g["distance"]),
                     _percent(g["dqn"], g["random"]),
-                    _gap(g["dqn"], bound),
+                    _gap(g["dqn"], lower),
+                    _gap(best, lower),
                 ]
             )
         _write_csv(out / f"{name}.csv", header, table)
@@ -369,13 +382,34 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
     return render
 
 
+def _best_and_lower_bound(scenario: str, group: list[dict], quick: bool) -> tuple[float, str, float]:
+    """(best known G, the method that reached it, certified lower bound) of one Fig. 5 instance:
+    the best of the sweep's bound job (exact or beam) and every plan its trials flew, against
+    `certified_lower_bound` pruned by it (whose search may find the optimum itself)."""
+    from planner.search.lower_bound import certified_lower_bound
+    from twin.model import Model
+    from twin.scenario import load_scenario
+
+    plans = {group[0]["bound_method"]: group[0]["bound"]} if group[0]["bound"] is not None else {}
+    for policy in ("dqn", "distance"):
+        plans[policy] = min(min(r["sum_aoi"][policy] for r in group), plans.get(policy, math.inf))
+    method, best = min(plans.items(), key=lambda kv: kv[1])
+    budget = FIG5_BOUND_STATES_QUICK if quick else FIG5_BOUND_STATES
+    found = certified_lower_bound(
+        Model(load_scenario(scenario)), state_budget=budget, upper_bound=best, wide_relaxation=not quick
+    )
+    if found.method == "exact" and found.value < best and not _same(found.value, best):
+        method, best = "exact", found.value
+    return best, method, found.value
+
+
 def _percent(ours: float, theirs: float) -> str:
     """How much lower ours is than theirs, in percent of theirs."""
     return f"{100.0 * (theirs - ours) / theirs:.1f}%"
 
 
 def _gap(ours: float, bound: float | None) -> str:
-    """Ours above the bound in percent of it (negative: better than a beam search's bound)."""
+    """Ours above a certified lower bound, in percent of it."""
     return "" if bound is None else f"{100.0 * (ours - bound) / bound:+.1f}%"
 
 
@@ -431,7 +465,7 @@ def reproduce(
             print(f"planner: {figure.title}", flush=True)
         run_sweep(spec, sweep_dir, workers=workers, ray_address=ray_address, resume=resume, progress=progress)
         rows = [r for r in read_results(sweep_dir) if r["status"] == "done"]
-        markdown = figure.render(rows, out)
+        markdown = figure.render(rows, out, quick)
         (out / f"{name}.md").write_text(f"## {figure.title}\n\n{markdown}")
         seconds[name] = time.perf_counter() - started
     _write_index(out)

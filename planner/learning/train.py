@@ -54,10 +54,13 @@ METRICS_FIELDS = (
     "bound",
     "env_steps_per_s",
     "gradient_steps_per_s",
+    "lower_bound",
 )
 # Two G values closer than this (relative) are the same sum of lambda-weighted integers.
 SAME_G_RTOL = 1e-9
 EXACT_BOUND_TIME_LIMIT_S = 5.0
+# States the lower-bound search expands when the best known plan is not proven optimal: seconds.
+LOWER_BOUND_STATES = 20_000
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,7 @@ class TrainResult:
     sum_aoi: float  # its G
     bound: float | None  # best known G (exact optimum or beam search)
     bound_optimal: bool
+    lower_bound: float | None  # certified: no plan has a smaller G
     env_steps: int
     gradient_steps: int
     train_seconds: float  # wall time in the training loop, over all resumed parts
@@ -86,6 +90,20 @@ def best_known_bound(
 
     solution = solve_best_known(model, time_limit_s)
     return solution.sum_aoi, solution.optimal
+
+
+def certified_bound(model: Model, bound: tuple[float | None, bool]) -> float | None:
+    """A certified lower bound on G: the best known G itself where proven optimal, else
+    `certified_lower_bound` pruned by it, with a budget of LOWER_BOUND_STATES states."""
+    g, optimal = bound
+    if g is None or optimal:
+        return g
+    from planner.search.lower_bound import certified_lower_bound
+
+    found = certified_lower_bound(
+        model, upper_bound=g, state_budget=LOWER_BOUND_STATES, wide_relaxation=False
+    )
+    return found.value
 
 
 def same_g(a: float, b: float) -> bool:
@@ -129,6 +147,7 @@ class _Run:
         self.model, self.config, self.preset, self.seed = model, config, preset, seed
         self.out_dir = out_dir
         self.bound, self.bound_optimal = bound
+        self.lower_bound = certified_bound(model, bound)
         self.learner = Learner(model, config, seed)
         self.env_steps = 0
         self.train_seconds = 0.0
@@ -153,6 +172,7 @@ class _Run:
             "sum_aoi": sum_aoi,
             "bound": self.bound,
             "bound_optimal": self.bound_optimal,
+            "lower_bound": self.lower_bound,
             "train_seconds": self.train_seconds,
             "seconds_to_bound": self.seconds_to_bound,
         }
@@ -296,6 +316,7 @@ def train(
         sum_aoi=run.best_sum_aoi,
         bound=run.bound,
         bound_optimal=run.bound_optimal,
+        lower_bound=run.lower_bound,
         env_steps=run.env_steps,
         gradient_steps=run.learner.gradient_steps,
         train_seconds=run.train_seconds,
@@ -391,6 +412,7 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
                         run.bound,
                         f"{run.env_steps / seconds:.1f}",
                         f"{learner.gradient_steps / seconds:.1f}",
+                        run.lower_bound,
                     ]
                 )
                 metrics_file.flush()
@@ -401,9 +423,12 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
                         loss=None if math.isnan(loss) else loss,
                         greedy_sum_aoi=sum_aoi,
                         epsilon=epsilon,
+                        best_known_sum_aoi=run.bound,
+                        lower_bound=run.lower_bound,
                     )
                 bar.set_postfix_str(
-                    f"G={sum_aoi:.6g} best={run.best_sum_aoi:.6g} bound={_bound_text(run)} eps={epsilon:.2f}",
+                    f"G={sum_aoi:.6g} best={run.best_sum_aoi:.6g} best known={_bound_text(run)} "
+                    f"lower bound={_lower_text(run)} eps={epsilon:.2f}",
                     refresh=False,
                 )
             if run.env_steps >= next_checkpoint:
@@ -412,6 +437,10 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
                 run.save()
         run.train_seconds = time.perf_counter() - started
     bar.close()
+
+
+def _lower_text(run: _Run) -> str:
+    return "?" if run.lower_bound is None else f"{run.lower_bound:.6g}"
 
 
 def _bound_text(run: _Run) -> str:

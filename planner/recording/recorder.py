@@ -26,6 +26,7 @@ Entity paths (stable):
 | `cost/slot`, `cost/sum_aoi` | c(n) and G up to slot n, `Scalars` | per slot |
 | `events` | schedules, refusals, late slots, MAVLink commands and acks, `TextLog` | any time |
 | `train/loss`, `train/greedy_sum_aoi`, `train/epsilon` | training curves, `Scalars` | per step |
+| `train/best_known_sum_aoi`, `train/lower_bound` | best known G, certified bound, `Scalars` | per step |
 
 Timelines: `slot` (sequence, n), `mission_time` (duration, seconds since take-off, when known),
 `step` (sequence, training steps).
@@ -277,7 +278,13 @@ class Recorder:
             self._log_series_names((("vehicle/battery_pct", "battery %"),))
         else:
             self._log_series_names(
-                (("train/loss", "loss"), ("train/greedy_sum_aoi", "greedy G"), ("train/epsilon", "epsilon"))
+                (
+                    ("train/loss", "loss"),
+                    ("train/greedy_sum_aoi", "greedy G"),
+                    ("train/epsilon", "epsilon"),
+                    ("train/best_known_sum_aoi", "best known plan"),
+                    ("train/lower_bound", "certified lower bound"),
+                )
             )
 
     # --- per slot -------------------------------------------------------------------------------
@@ -387,8 +394,11 @@ class Recorder:
         loss: float | None = None,
         greedy_sum_aoi: float | None = None,
         epsilon: float | None = None,
+        best_known_sum_aoi: float | None = None,
+        lower_bound: float | None = None,
     ) -> None:
-        """Training curves at environment step `step`: TD loss, greedy G, exploration epsilon."""
+        """Training curves at environment step `step`: TD loss, greedy G, exploration epsilon, and
+        the best known plan's G and the certified lower bound the greedy G is measured against."""
         self._style_once("train")
         self.rec.reset_time()
         self.rec.set_time(STEP, sequence=step)
@@ -396,6 +406,8 @@ class Recorder:
             ("train/loss", loss),
             ("train/greedy_sum_aoi", greedy_sum_aoi),
             ("train/epsilon", epsilon),
+            ("train/best_known_sum_aoi", best_known_sum_aoi),
+            ("train/lower_bound", lower_bound),
         ):
             if value is not None:
                 self._scalar(entity, value)
