@@ -2,14 +2,17 @@
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_solver import exhaustive_cost_to_go, small_scenarios
+from test_solver import exhaustive_cost_to_go, reachable_states, small_scenarios
 
 from planner.policies.base import run_episode
 from planner.policies.baselines import DistancePolicy
+from planner.search.bounds import cost_units
 from planner.search.lower_bound import certified_lower_bound, certify, gap, meets
+from planner.search.lower_bound_nodes import NodeBound
 from planner.search.solver import solve_beam, solve_exact
 from twin.model import Model, State
 from twin.scenario import load_scenario
@@ -95,3 +98,28 @@ def test_a_state_after_arrival_is_its_own_bound():
     found = certified_lower_bound(model, arrived)
     assert found.method == "exact"
     assert found.value == pytest.approx(model.tail_cost(arrived))
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios())
+def test_per_node_relaxation_never_exceeds_the_cost_to_go_of_any_reachable_state(scenario):
+    model = Model(scenario)
+    value = exhaustive_cost_to_go(model)
+    weights, unit, _ = cost_units(model)
+    nodes = NodeBound(model, np.asarray(weights))
+    nodes.solve(1)
+    states = [s for s in reachable_states(model) if not (model.done(s) or model.arrived(s))]
+    for s in states:
+        at = nodes(s.slot, np.array([model.cell_index(s.cell)]), np.array([s.aoi]), np.array([s.battery]))
+        assert at[0] * unit <= value(s) + 1e-9
+
+
+def test_per_node_relaxation_is_the_optimum_with_one_node():
+    """With one node nothing is relaxed: the per-node DP is the exact optimum (paper-1)."""
+    model = Model(load_scenario("paper-1-y7"))
+    weights, unit, _ = cost_units(model)
+    nodes = NodeBound(model, np.asarray(weights))
+    nodes.solve(1, keep=False)
+    root = model.initial_state()
+    at = nodes(1, np.array([model.cell_index(root.cell)]), np.array([root.aoi]), np.array([root.battery]))
+    assert at[0] * unit == solve_exact(model).sum_aoi == 18

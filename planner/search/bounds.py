@@ -83,6 +83,7 @@ class LowerBound:
         self._reach_slot = None
         self._reach = None
         self.duals = []  # (mu, tables) of the dual relaxation
+        self.extra: list = []  # more admissible bounds: callables like __call__ (cost units)
 
     # --- rank relaxation -------------------------------------------------------------------------
     def _earliest_update(self, slot: int) -> list[np.ndarray]:
@@ -208,6 +209,8 @@ class LowerBound:
             dual = self.dual_bound(slot, cell, aoi, battery)
             dual = np.ceil(dual - 1e-6).astype(bound.dtype) if self.integral else dual
             bound = np.maximum(bound, dual)
+        for extra in self.extra:
+            bound = np.maximum(bound, extra(slot, cell, aoi, battery))
         return bound
 
 

@@ -4,7 +4,9 @@ A lower bound is certified when no schedule of the scenario can have a smaller G
 each sound, the largest wins:
 - "relaxation": `LowerBound` (planner/search/bounds.py) at the children of s(1): the rank
   relaxation (one update per slot, energy-reachable updates per node) and the Lagrangian dual of
-  the batteries (eq. 5) solved as a DP over cells and capped AoI;
+  the batteries (eq. 5) solved as a DP over cells and capped AoI; the per-node relaxation
+  (`NodeBound`, planner/search/lower_bound_nodes.py: each node alone with the UAV, battery and
+  AoI exact); the dual again at s(1) with a wider AoI cap;
 - "search": the exact search (planner/search/solver.py) run for a state budget. Every schedule
   passes through a state of each slot it reaches, or through one that dominates it, or was pruned
   because cost so far + bound >= the best G known, or arrived earlier; so at each slot
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.search.bounds import LowerBound, _Expired, cost_units
+from planner.search.lower_bound_nodes import NODE_TABLES_KEPT, NodeBound
 from planner.search.solver import (
     DEFAULT_BEAM_WIDTH,
     EXACT_STATE_LIMIT,
@@ -172,6 +175,22 @@ def certified_lower_bound(
     except _Expired:
         return result(best_value, method)
     best_value = max(best_value, _root_relaxation(model, state, bound))
+    if NodeBound.fits(model):  # the per-node relaxation, and in the search where its tables fit
+        nodes = NodeBound(model, bound.weights)
+        keep = nodes.kept_entries(state.slot) <= NODE_TABLES_KEPT
+        try:
+            nodes.solve(state.slot, deadline, keep)
+        except _Expired:
+            return result(best_value, method)
+        root = nodes(
+            state.slot,
+            np.array([model.cell_index(state.cell)]),
+            np.array([state.aoi], dtype=np.int64),
+            np.array([state.battery], dtype=np.int64),
+        )
+        best_value = max(best_value, float(root[0]))
+        if keep:
+            bound.extra.append(nodes)
     frontier = [best_value]
 
     def on_layer(slot: int, scores: np.ndarray, best_cost: float, states: int) -> None:
