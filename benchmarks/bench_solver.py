@@ -112,7 +112,7 @@ def certified_table(args) -> list[list]:
     print(
         f"-- certified lower bounds, scenarios 3-5 (budget {args.bound_states:,} states; "
         f"best G of {'the beam, ' if width else ''}the lower-bound search"
-        f"{', ' + args.figures if known else ''}); load {os.getloadavg()[0]:.2f}"
+        f"{', ' + _shown(args.figures) if known else ''}); load {os.getloadavg()[0]:.2f}"
     )
     print(
         f"{'scenario':<16} {'best G':>9}  {'method':<32} {'lower bound':>11}  {'bound by':<10} "
@@ -133,10 +133,18 @@ def certified_table(args) -> list[list]:
     return rows
 
 
+def _shown(path: str) -> str:
+    """A path as the command line of a rerun would give it: relative to the repository when inside."""
+    try:
+        return str(Path(path).resolve().relative_to(ROOT))
+    except ValueError:
+        return path
+
+
 def markdown(rows: list[list], args) -> str:
     lines = [
         f"Certified lower bounds (benchmarks/bench_solver.py --only certified --bound-states "
-        f"{args.bound_states}{' --figures ' + args.figures if args.figures else ''}"
+        f"{args.bound_states}{' --figures ' + _shown(args.figures) if args.figures else ''}"
         f"{' --no-beam' if args.no_beam else ''}); seconds are wall clock, load average at the "
         f"end {os.getloadavg()[0]:.2f}.",
         "",

@@ -176,13 +176,14 @@ def test_beam_on_paper_2_finds_at_best_the_optimum(capsys):
 
 
 def test_solve_beam_json_gives_a_certified_bound_and_gap_and_optimal_only_where_they_meet(capsys):
-    """paper-4-tau30: the lower-bound search, pruned by the beam's G, finishes within the budget."""
-    code, out, _ = run(capsys, "solve", "paper-4-tau30", "--method", "beam", "--json")
+    """paper-4-tau20: the lower-bound search, pruned by the beam's G, finishes within the budget."""
+    code, out, _ = run(capsys, "solve", "paper-4-tau20", "--method", "beam", "--json")
     result = json.loads(out)
+    optimum = 158 / 3  # test_solver's test_scenario_4_tau_20_exact_optimum
     assert code == 0 and result["method"] == "beam"
-    assert result["lower_bound"] == pytest.approx(96.0)  # the optimum (fig. 5b's exact bound)
-    assert result["gap"] == pytest.approx((result["sum_aoi"] - 96.0) / 96.0)
-    assert result["optimal"] == (result["sum_aoi"] == pytest.approx(96.0))
+    assert result["lower_bound"] == pytest.approx(optimum)
+    assert result["gap"] == pytest.approx((result["sum_aoi"] - optimum) / optimum)
+    assert result["optimal"] == (result["sum_aoi"] == pytest.approx(optimum))
     assert result["lower_bound_method"] == "exact"
 
 
