@@ -32,7 +32,7 @@ DEFAULT_OUT = Path("reproduce")
 # paper-4-tau100: 655 at 250k steps, 634 at 970k).
 FIG5_STEPS_PER_SLOT = 3_000
 # States the lower-bound search of each Fig. 5 instance expands (certified_lower_bound); the quick
-# run only takes the relaxations and a short search.
+# run takes only the rank relaxation and a short search (the others cost minutes there).
 FIG5_BOUND_STATES = 2_000_000
 FIG5_BOUND_STATES_QUICK = 5_000
 RANDOM_EPISODES = 1_000
@@ -396,7 +396,11 @@ def _best_and_lower_bound(scenario: str, group: list[dict], quick: bool) -> tupl
     method, best = min(plans.items(), key=lambda kv: kv[1])
     budget = FIG5_BOUND_STATES_QUICK if quick else FIG5_BOUND_STATES
     found = certified_lower_bound(
-        Model(load_scenario(scenario)), state_budget=budget, upper_bound=best, wide_relaxation=not quick
+        Model(load_scenario(scenario)),
+        state_budget=budget,
+        upper_bound=best,
+        wide_relaxation=not quick,
+        relaxations=not quick,
     )
     if found.method == "exact" and found.value < best and not _same(found.value, best):
         method, best = "exact", found.value

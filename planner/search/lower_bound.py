@@ -41,10 +41,11 @@ from twin.model import Model, State
 # States the exact search may expand before it stops and reports its frontier bound: a few minutes
 # on one core for the paper's instances.
 DEFAULT_STATE_BUDGET = 2_000_000
-# Entries of the one-slot table of the wider dual relaxation at the root (AoI capped at 17 for the
-# paper's 3 nodes on 121 cells, against 11 in the search's tables): past 16 the cap no longer
-# binds on paper-4-tau100 (measured: 490.1 at 150k entries, 553.2 at 500k and at 2M).
-WIDE_TABLE_ENTRIES = 600_000
+# Entries of the one-slot table of the wider dual relaxation at the root (AoI capped at 27 for the
+# paper's 3 nodes on 121 cells, against 11 in the search's tables; seconds to a minute at tau =
+# 100). Measured: paper-4-tau100 490.1 at 150k entries, 553.2 at 500k and at 2M (the cap no
+# longer binds there); paper-3-e32 735.1 at 600k, 794.2 at 2.5M (ages grow long where batteries bind).
+WIDE_TABLE_ENTRIES = 2_500_000
 # Relative margin taken off bounds computed in floating point (irrational weights).
 FLOAT_MARGIN = 1e-9
 
@@ -118,6 +119,7 @@ def certified_lower_bound(
     upper_bound: float | None = None,
     beam_width: int = DEFAULT_BEAM_WIDTH,
     wide_relaxation: bool = True,
+    relaxations: bool = True,
 ) -> LowerBoundResult:
     """A certified lower bound on the least G from `state` (default s(1)): no schedule is better.
 
@@ -126,10 +128,11 @@ def certified_lower_bound(
     which stops after `state_budget` states expanded (None: no budget), when one slot would need
     more than EXACT_STATE_LIMIT states, or at `time_limit_s` (None: none), keeping the best bound
     of the slots it reached (module docstring). When it stopped, with `wide_relaxation`, the dual
-    relaxation at the root once more with WIDE_TABLE_ENTRIES (seconds to a minute at tau = 100).
-    Deterministic for a given budget when no time limit stops it. `value` is in units of G; when
-    the search finishes, method is "exact" and `value` is the optimum (found by this search, or
-    `upper_bound` itself when nothing beat it)."""
+    relaxation at the root once more with WIDE_TABLE_ENTRIES (up to a minute at tau = 100).
+    `relaxations` False keeps only the rank relaxation when `upper_bound` is given (no dual, no
+    per-node tables: instant, and weak). Deterministic for a given budget when no time limit
+    stops it. `value` is in units of G; when the search finishes, method is "exact" and `value`
+    is the optimum (found by this search, or `upper_bound` itself when nothing beat it)."""
     started = time.perf_counter()
     state = state or model.initial_state()
     deadline = None if time_limit_s is None else started + time_limit_s
@@ -170,12 +173,15 @@ def certified_lower_bound(
             if complete:  # the width never bound: the beam search was exhaustive
                 return result(best_units, "exact", incumbent)
         else:
-            bound.add_dual(state, deadline, refine=True)
+            if relaxations:
+                bound.add_dual(state, deadline, refine=True)
             best_units = _upper_units(upper_bound, unit, integral)
     except _Expired:
         return result(best_value, method)
     best_value = max(best_value, _root_relaxation(model, state, bound))
-    if NodeBound.fits(model):  # the per-node relaxation, and in the search where its tables fit
+    if relaxations and NodeBound.fits(
+        model
+    ):  # the per-node relaxation, and in the search where its tables fit
         nodes = NodeBound(model, bound.weights)
         keep = nodes.kept_entries(state.slot) <= NODE_TABLES_KEPT
         try:
