@@ -48,34 +48,40 @@ def assert_recorded(rrd, flown: list[int], slot: int, mode: str) -> None:
     assert any(f"flight stopped: slot {slot}: the vehicle switched to {mode}" in e for _, e in events(rrd))
 
 
-@pytest.mark.parametrize("action, mode", [(2, "RTL"), (1, "LAND")])
-def test_a_low_battery_failsafe_stops_the_planner_which_says_so(action, mode, tmp_path):
-    # 300 mAh of 5000 are used by slot 2 of paper-2 (a 100 m climb, then 100 m legs)
-    proc, url = start_sitl(
-        "udp:127.0.0.1:0",
-        "--param",
-        "BATT_LOW_MAH=4700",
-        "--param",
-        f"BATT_FS_LOW_ACT={action}",
-        speedup=SPEEDUP,
-    )
-    rrd = tmp_path / "flight.rrd"
+def fly_against_sitl(rrd, *sitl_args: str) -> tuple[subprocess.CompletedProcess, object]:
+    """The planner against `planner sitl SITL_ARGS`; its result and the vehicle's heartbeat after."""
+    proc, url = start_sitl("udp:127.0.0.1:0", *sitl_args, speedup=SPEEDUP)
     try:
         code, out, err = fly_through(int(url.rsplit(":", 1)[1]), rrd)
         after = heartbeat_of(url)
     finally:
         stop(proc)
-    result = subprocess.CompletedProcess([], code, out, err)
-    assert code == 1, err
-    assert "Traceback" not in err
+    return subprocess.CompletedProcess([], code, out, err), after
+
+
+def assert_stopped_by_the_vehicle(result, after, rrd, mode: str) -> str:
+    """Exit 1 naming the slot and `mode`, the vehicle left in it, every slot flown recorded; the
+    last line."""
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
     line = last_line(result)
     slot = int(line.split("slot ")[1].split(":")[0])
     assert line.startswith(f"planner: flight failed: slot {slot}: the vehicle switched to {mode}")
-    assert '"Battery Failsafe"' in line and "Battery 1 is low" in line
     assert after.custom_mode == MODE_NUMBERS[mode]  # the planner never took the vehicle back
     flown = progress_slots(result)
     assert flown == list(range(1, slot))
     assert_recorded(rrd, flown, slot, mode)
+    return line
+
+
+@pytest.mark.parametrize("action, mode", [(2, "RTL"), (1, "LAND")])
+def test_a_low_battery_failsafe_stops_the_planner_which_says_so(action, mode, tmp_path):
+    # 300 mAh of 5000 are used by slot 2 of paper-2 (a 100 m climb, then 100 m legs)
+    rrd = tmp_path / "flight.rrd"
+    sitl = ("--param", "BATT_LOW_MAH=4700", "--param", f"BATT_FS_LOW_ACT={action}")
+    result, after = fly_against_sitl(rrd, *sitl)
+    line = assert_stopped_by_the_vehicle(result, after, rrd, mode)
+    assert '"Battery Failsafe"' in line and "Battery 1 is low" in line
 
 
 def test_a_gcs_failsafe_during_a_link_drop_stops_the_planner_which_names_the_silence(tmp_path):
@@ -112,23 +118,7 @@ def test_a_gcs_failsafe_during_a_link_drop_stops_the_planner_which_names_the_sil
 def test_a_fence_breach_stops_the_planner_which_says_so(action, mode, tmp_path):
     # a 25 m/s gust from the east in slot 2, beyond the airframe's 15 m/s, blows the vehicle out of
     # the planner's own fence (the grid plus 20 m): a real breach, not a reported one
-    proc, url = start_sitl(
-        "udp:127.0.0.1:0", "--fault", "gust:25,90@60", "--param", f"FENCE_ACTION={action}", speedup=SPEEDUP
-    )
     rrd = tmp_path / "flight.rrd"
-    try:
-        code, out, err = fly_through(int(url.rsplit(":", 1)[1]), rrd)
-        after = heartbeat_of(url)
-    finally:
-        stop(proc)
-    result = subprocess.CompletedProcess([], code, out, err)
-    assert code == 1, err
-    assert "Traceback" not in err
-    line = last_line(result)
-    slot = int(line.split("slot ")[1].split(":")[0])
-    assert line.startswith(f"planner: flight failed: slot {slot}: the vehicle switched to {mode}")
+    result, after = fly_against_sitl(rrd, "--fault", "gust:25,90@60", "--param", f"FENCE_ACTION={action}")
+    line = assert_stopped_by_the_vehicle(result, after, rrd, mode)
     assert '"Polygon fence breached"' in line
-    assert after.custom_mode == MODE_NUMBERS[mode]
-    flown = progress_slots(result)
-    assert flown == list(range(1, slot))
-    assert_recorded(rrd, flown, slot, mode)
