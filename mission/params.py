@@ -48,18 +48,10 @@ def _value(message) -> ParamValue:
     return ParamValue(message.param_value, message.param_type, message.param_index, message.param_count)
 
 
-def read_param(
-    conn: mavutil.mavfile | Channel,
-    target_system: int,
-    target_component: int,
-    name: str,
-    *,
-    timeout_s: float = PARAM_TIMEOUT_S,
-    retries: int = PARAM_RETRIES,
-) -> ParamValue:
-    """Parameter `name` (PARAM_REQUEST_READ by name); ParamProtocolError when it never comes."""
-    channel = channel_of(conn)
-    request = mavlink.MAVLink_param_request_read_message(target_system, target_component, name.encode(), -1)
+def _send_until_answered(
+    channel: Channel, request, target_system: int, name: str, timeout_s: float, retries: int
+) -> ParamValue | None:
+    """Send `request` up to 1 + `retries` times until the vehicle's PARAM_VALUE for `name` comes."""
     with channel.inbox(("PARAM_VALUE",)) as box:
         for _ in range(1 + retries):
             channel.send(request)
@@ -72,6 +64,24 @@ def read_param(
                     and _param_id(message.param_id) == name
                 ):
                     return _value(message)
+    return None
+
+
+def read_param(
+    conn: mavutil.mavfile | Channel,
+    target_system: int,
+    target_component: int,
+    name: str,
+    *,
+    timeout_s: float = PARAM_TIMEOUT_S,
+    retries: int = PARAM_RETRIES,
+) -> ParamValue:
+    """Parameter `name` (PARAM_REQUEST_READ by name); ParamProtocolError when it never comes."""
+    channel = channel_of(conn)
+    request = mavlink.MAVLink_param_request_read_message(target_system, target_component, name.encode(), -1)
+    answer = _send_until_answered(channel, request, target_system, name, timeout_s, retries)
+    if answer is not None:
+        return answer
     raise ParamProtocolError(f"parameter {name}: no answer from the vehicle after {retries} retries")
 
 
@@ -94,18 +104,9 @@ def set_param(
     request = mavlink.MAVLink_param_set_message(
         target_system, target_component, name.encode(), value, param_type
     )
-    with channel.inbox(("PARAM_VALUE",)) as box:
-        for _ in range(1 + retries):
-            channel.send(request)
-            deadline = time.monotonic() + timeout_s
-            while (remaining_s := deadline - time.monotonic()) > 0:
-                message = box.get(remaining_s)
-                if (
-                    message is not None
-                    and _from_vehicle(message, target_system)
-                    and _param_id(message.param_id) == name
-                ):
-                    return _value(message)
+    answer = _send_until_answered(channel, request, target_system, name, timeout_s, retries)
+    if answer is not None:
+        return answer
     raise ParamProtocolError(
         f"parameter {name}: the vehicle did not echo the set after {retries} retries (no such parameter?)"
     )
