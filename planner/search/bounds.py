@@ -112,12 +112,16 @@ class LowerBound:
         remaining = self.tau - slot + 1
         reach = self._earliest_update(slot)
         delay = np.stack([reach[j][cell, battery[:, j]] for j in range(self.m)], axis=1)
-        bound = np.zeros(len(cell), dtype=self.weights.dtype)
+        return self._rank_of_delays(remaining, aoi, delay)
+
+    def _rank_of_delays(self, remaining: int, aoi: np.ndarray, delay: np.ndarray) -> np.ndarray:
+        """The rank bound from each state's AoIs and the slots until each node can first be updated."""
+        bound = np.zeros(len(aoi), dtype=self.weights.dtype)
         for j in range(self.m):
             # eq. (6) ageing over offsets 0..delay, before the node can first be updated
             bound = bound + self.weights[j] * self.run_total[j, aoi[:, j], delay[:, j] + 1]
         delay = np.sort(delay, axis=1)
-        ends = np.concatenate([delay[:, 1:], np.full((len(cell), 1), remaining - 1)], axis=1)
+        ends = np.concatenate([delay[:, 1:], np.full((len(aoi), 1), remaining - 1)], axis=1)
         for u in range(1, self.m + 1):
             start, end = delay[:, u - 1], ends[:, u - 1]
             span = end > start

@@ -58,13 +58,4 @@ class RowBound(LowerBound):
         inverse = inverse.reshape(-1)
         remaining = self.tau - slot + 1
         delay = np.stack([reach[j][inverse, battery[:, j]] for j in range(self.m)], axis=1)
-        bound = np.zeros(len(cell), dtype=self.weights.dtype)
-        for j in range(self.m):
-            bound = bound + self.weights[j] * self.run_total[j, aoi[:, j], delay[:, j] + 1]
-        delay = np.sort(delay, axis=1)
-        ends = np.concatenate([delay[:, 1:], np.full((len(cell), 1), remaining - 1)], axis=1)
-        for u in range(1, self.m + 1):
-            start, end = delay[:, u - 1], ends[:, u - 1]
-            span = end > start
-            bound = bound + np.where(span, self.ranked[u, end] - self.ranked[u, start], 0)
-        return bound
+        return self._rank_of_delays(remaining, aoi, delay)
