@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
 import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -103,3 +104,22 @@ def test_an_enabled_fence_the_vehicle_is_outside_refuses_arming(link):
         texts = [m.text for m in iter(lambda: box.get(0.5), None)]
     assert "PreArm: Fence: vehicle outside fence" in texts
     assert not link.vehicle.snapshot().armed
+
+
+def test_a_fence_item_read_as_legacy_mission_item_has_ardupilots_float32_degrees(link):
+    def legacy(e7: int) -> float:  # ArduPilot's float32 product
+        return float(np.float32(np.float32(e7) * np.float32(1e-7)))
+
+    grid = grid_fence(3, 10.0, GeoOrigin(*CMAC_ORIGIN), 5.0)
+    # moved by under a metre to where the double product rounds to another float32
+    offset = next(d for d in range(200) if np.float32((grid[1].x + d) * 1e-7) != legacy(grid[1].x + d))
+    fence = [replace(item, x=item.x + offset, y=item.y + offset) for item in grid]
+    target = (link.target_system, link.target_component)
+    upload_mission(link, fence, *target, mission_type=FENCE)
+    stored = fence[1]
+    with link.inbox(("MISSION_ITEM",)) as box:
+        link.send(mavlink.MAVLink_mission_request_message(*target, stored.seq, FENCE))
+        answer = box.get(3.0)
+    assert answer is not None and answer.mission_type == FENCE and answer.seq == stored.seq
+    # the same float32 product the mission's legacy answer gives, not the double one
+    assert answer.x == legacy(stored.x) and answer.y == legacy(stored.y)

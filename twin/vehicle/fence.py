@@ -248,26 +248,7 @@ class FenceMixin(FailsafeMixin):
             self._fence_ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE)
             return
         item = self._fence_items[msg.seq]
-        if msg.get_type() == "MISSION_REQUEST_INT":
-            self._mav.mission_item_int_send(src[0], src[1], *item)
-        else:
-            self._mav.mission_item_send(
-                src[0],
-                src[1],
-                item.seq,
-                item.frame,
-                item.command,
-                item.current,
-                item.autocontinue,
-                item.param1,
-                item.param2,
-                item.param3,
-                item.param4,
-                item.x * 1e-7,
-                item.y * 1e-7,
-                item.z,
-                FENCE,
-            )
+        self._send_item(src, item, as_int=msg.get_type() == "MISSION_REQUEST_INT")
 
     def _on_fence_clear_all(self, msg) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from twin.vehicle.conventions import MAX_MISSION_ITEMS, MISSION_REREQUEST_S, MISSION_UPLOAD_TIMEOUT_S
 from twin.vehicle.executor import ExecutorMixin
-from twin.vehicle.items import MissionItem, _f32, mission_item_from_float, stored_mission_item
+from twin.vehicle.items import MissionItem, mission_item_from_float, stored_mission_item
 from twin.vehicle.state import _Upload
 
 
@@ -148,26 +148,7 @@ class MissionMixin(ExecutorMixin):
             self._mission_ack(src, mavlink.MAV_MISSION_ERROR)
             return
         item = self._home_item() if msg.seq == 0 else self._items[msg.seq]
-        if msg.get_type() == "MISSION_REQUEST_INT":
-            self._mav.mission_item_int_send(src[0], src[1], *item)
-        else:
-            self._mav.mission_item_send(
-                src[0],
-                src[1],
-                item.seq,
-                item.frame,
-                item.command,
-                item.current,
-                item.autocontinue,
-                item.param1,
-                item.param2,
-                item.param3,
-                item.param4,
-                float(_f32(item.x) * _f32(1e-7)),
-                float(_f32(item.y) * _f32(1e-7)),
-                item.z,
-                item.mission_type,
-            )
+        self._send_item(src, item, as_int=msg.get_type() == "MISSION_REQUEST_INT")
 
     def _on_mission_clear_all(self, msg) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())

@@ -18,7 +18,7 @@ import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from twin.vehicle.conventions import ABSOLUTE_ALT_FRAMES, RELATIVE_ALT_FRAMES
-from twin.vehicle.items import MissionItem, _stored_alt_m
+from twin.vehicle.items import MissionItem, _f32, _stored_alt_m
 from twin.vehicle.kinematics import Limits, PointMass
 from twin.vehicle.link import _Link
 from twin.vehicle.wind import Wind
@@ -165,6 +165,30 @@ class _VehicleBase:
         if self._encoder is None:
             raise RuntimeError("the vehicle has not been started")
         return self._encoder
+
+    def _send_item(self, dest: tuple[int, int], item: MissionItem, as_int: bool) -> None:
+        """One stored item (mission or fence) as MISSION_ITEM_INT, or as the legacy MISSION_ITEM
+        whose degrees ArduPilot computes in float32 (`lat * 1e-7` on the stored int)."""
+        if as_int:
+            self._mav.mission_item_int_send(dest[0], dest[1], *item)
+            return
+        self._mav.mission_item_send(
+            dest[0],
+            dest[1],
+            item.seq,
+            item.frame,
+            item.command,
+            item.current,
+            item.autocontinue,
+            item.param1,
+            item.param2,
+            item.param3,
+            item.param4,
+            float(_f32(item.x) * _f32(1e-7)),
+            float(_f32(item.y) * _f32(1e-7)),
+            item.z,
+            item.mission_type,
+        )
 
     @property
     def _open_link(self) -> _Link:
