@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from dqn_reference import FieldReplay, fill_at_random, reference_update
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch import nn
@@ -164,6 +165,66 @@ def test_replay_memory_state_round_trips():
     copy.load_state_dict(memory.state_dict())
     assert (copy.size, copy.position) == (3, 3)
     assert copy.costs[:3].tolist() == [10.0, 11.0, 12.0]
+
+
+def test_replay_memory_state_is_one_tensor_per_field_of_the_old_dtypes_and_loads_weights_only(tmp_path):
+    memory = ReplayMemory(capacity=8, obs_size=3, num_actions=5, device=torch.device("cpu"))
+    fill_at_random(memory, 6)
+    state = memory.state_dict()
+    torch.save(state, tmp_path / "memory.pt")
+    loaded = torch.load(tmp_path / "memory.pt", weights_only=True)
+    dtypes = {name: loaded[name].dtype for name in ReplayMemory._FIELDS}
+    assert dtypes == {
+        "obs": torch.float32,
+        "actions": torch.int64,
+        "costs": torch.float32,
+        "next_obs": torch.float32,
+        "next_mask": torch.bool,
+        "dones": torch.float32,
+        "discounts": torch.float32,
+    }
+    assert loaded["obs"].shape == (6, 3) and loaded["next_mask"].shape == (6, 5)
+    copy = ReplayMemory(capacity=8, obs_size=3, num_actions=5, device=torch.device("cpu"))
+    copy.load_state_dict(loaded)
+    generator = torch.Generator()
+    batch = copy.sample(4, generator.manual_seed(1))
+    expected = memory.sample(4, generator.manual_seed(1))
+    assert all(torch.equal(a, b) for a, b in zip(batch, expected))
+    index = torch.randint(0, 6, (4,), generator=generator.manual_seed(1))
+    assert all(torch.equal(field, state[name][index]) for name, field in zip(ReplayMemory._FIELDS, batch))
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},  # Double DQN, Huber, clipping at 10, soft target updates every step
+        {"max_grad_norm": 1e-3},  # the clipping scales every step
+        {
+            "double_dqn": False,
+            "huber": False,
+            "max_grad_norm": 0.0,
+            "target_tau": 1.0,
+            "target_update_interval": 2,
+        },
+    ],
+)
+def test_update_equals_the_reference_gradient_step_on_the_same_batches(overrides):
+    model = Model(PRESETS["paper-2"])
+    config = replace(DQNConfig(), buffer_size=256, batch_size=32, **overrides)
+    new, old = (Learner(model, config, seed=0, device=torch.device("cpu")) for _ in range(2))
+    for learner in (new, old):
+        fill_at_random(learner.memory, 300)  # past the capacity: the ring wraps
+    replay = FieldReplay(old.memory)
+    for _ in range(20):
+        assert torch.allclose(new.update(), reference_update(old, replay), rtol=1e-5, atol=1e-7)
+    new_state, old_state = new.state_dict(), old.state_dict()
+    for part in ("online", "target"):
+        for name, value in new_state[part].items():
+            assert torch.allclose(value, old_state[part][name], rtol=1e-5, atol=1e-6), (part, name)
+    for key, state in new_state["optimizer"]["state"].items():
+        for name, value in state.items():
+            assert torch.allclose(value, old_state["optimizer"]["state"][key][name], rtol=1e-4, atol=1e-9)
+    assert new.gradient_steps == old.gradient_steps == 20
 
 
 def test_update_moves_q_towards_the_target():

@@ -182,51 +182,120 @@ def td_target(
         chooser = online(next_obs) if double_dqn else next_q
         next_action = masked_argmin(chooser, next_mask | dones.bool()[:, None])
         target_min = next_q.gather(1, next_action[:, None]).squeeze(1)
-        return costs + gamma * target_min * (1 - dones)
+        # c + gamma (1 - done) min Q in one call; (1 - done) is exactly 0 or 1
+        return torch.addcmul(costs, gamma * (1 - dones), target_min)
+
+
+def clip_grads_(grads: tuple[torch.Tensor, ...], max_norm: float) -> None:
+    """nn.utils.clip_grad_norm_'s arithmetic on a list of gradients, in place, in four calls:
+    scale by min(1, max_norm / (total 2-norm + 1e-6))."""
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, torch.clamp(max_norm / (total + 1e-6), max=1.0))
+
+
+def fused_adam_step(optimizer: torch.optim.Adam) -> None:
+    """optimizer.step() of a fused Adam over one device, without its Python bookkeeping (half the
+    step's time on a small network): the same two kernels on the optimizer's own state, so its
+    state_dict (and a checkpoint) is what step() would leave. The first step creates the state."""
+    group = optimizer.param_groups[0]
+    states = [optimizer.state[p] for p in group["params"]]
+    plain = group["fused"] and not (group["amsgrad"] or group["decoupled_weight_decay"])
+    if len(optimizer.param_groups) > 1 or not plain or not all(states):
+        optimizer.step()
+        return
+    steps = [state["step"] for state in states]
+    torch._foreach_add_(steps, 1)
+    beta1, beta2 = group["betas"]
+    torch._fused_adam_(
+        group["params"],
+        [p.grad for p in group["params"]],
+        [state["exp_avg"] for state in states],
+        [state["exp_avg_sq"] for state in states],
+        [],
+        steps,
+        amsgrad=False,
+        lr=group["lr"],
+        beta1=beta1,
+        beta2=beta2,
+        weight_decay=group["weight_decay"],
+        eps=group["eps"],
+        maximize=group["maximize"],
+        grad_scale=None,
+        found_inf=None,
+    )
 
 
 class ReplayMemory:
     """Preallocated ring buffer of transitions (s, a, c, s', A(s'), done, gamma^k), on `device`.
 
     For an n-step transition c is the sum of the k <= n slot costs and s' the state after them.
+    One transition is one row of bytes in a single storage (floats: s, s', c, done, gamma^k; then
+    a as int32 and A(s') as bools), so a batch is one index_select, not one gather per field; the
+    fields (`obs`, `actions`, ...) are typed views of it.
     """
 
     _FIELDS = ("obs", "actions", "costs", "next_obs", "next_mask", "dones", "discounts")
 
     def __init__(self, capacity: int, obs_size: int, num_actions: int, device: torch.device):
         self.capacity = capacity
-        self.obs = torch.zeros((capacity, obs_size), dtype=torch.float32, device=device)
-        self.actions = torch.zeros(capacity, dtype=torch.int64, device=device)
-        self.costs = torch.zeros(capacity, dtype=torch.float32, device=device)
-        self.next_obs = torch.zeros((capacity, obs_size), dtype=torch.float32, device=device)
-        self.next_mask = torch.zeros((capacity, num_actions), dtype=torch.bool, device=device)
-        self.dones = torch.zeros(capacity, dtype=torch.float32, device=device)
-        self.discounts = torch.zeros(capacity, dtype=torch.float32, device=device)
+        self.obs_size, self.num_actions = obs_size, num_actions
+        self._action_byte = 4 * (2 * obs_size + 3)  # after the floats
+        self._mask_byte = self._action_byte + 4
+        width = -(-(self._mask_byte + num_actions) // 4) * 4  # rows of whole floats: views stay aligned
+        self.rows = torch.zeros((capacity, width), dtype=torch.uint8, device=device)
         self.position = 0
         self.size = 0
+
+    def fields(self, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Views of `rows` (the storage or a sample of it) in _FIELDS order; actions as int32."""
+        o, a, m = self.obs_size, self._action_byte, self._mask_byte
+        floats = rows[:, :a].view(torch.float32)
+        return (
+            floats[:, :o],
+            rows[:, a : a + 4].view(torch.int32)[:, 0],
+            floats[:, 2 * o],
+            floats[:, o : 2 * o],
+            rows[:, m : m + self.num_actions].view(torch.bool),
+            floats[:, 2 * o + 1],
+            floats[:, 2 * o + 2],
+        )
+
+    def __getattr__(self, name: str) -> torch.Tensor:
+        if name in ReplayMemory._FIELDS:
+            return self.fields(self.rows)[ReplayMemory._FIELDS.index(name)]
+        raise AttributeError(name)
 
     def add(self, *transitions: torch.Tensor) -> None:
         """Store a batch: obs, actions, costs, next_obs, next_mask, dones, discounts (first dim k)."""
         k = transitions[0].shape[0]
+        rows = torch.zeros((k, self.rows.shape[1]), dtype=torch.uint8, device=self.rows.device)
+        for view, value in zip(self.fields(rows), transitions):
+            view.copy_(value)
         end = self.position + k
         if end <= self.capacity:
-            for name, value in zip(self._FIELDS, transitions):
-                getattr(self, name)[self.position : end] = value
+            self.rows[self.position : end] = rows
         else:
-            index = torch.arange(self.position, end, device=self.obs.device) % self.capacity
-            for name, value in zip(self._FIELDS, transitions):
-                getattr(self, name)[index] = value
+            self.rows[torch.arange(self.position, end, device=self.rows.device) % self.capacity] = rows
         self.position = end % self.capacity
         self.size = min(self.size + k, self.capacity)
 
     def sample(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
-        index = torch.randint(0, self.size, (batch_size,), generator=generator, device=self.obs.device)
-        return tuple(getattr(self, name)[index] for name in self._FIELDS)
+        """A uniform batch with replacement, in _FIELDS order (actions int64 for `gather`)."""
+        index = torch.randint(0, self.size, (batch_size,), generator=generator, device=self.rows.device)
+        obs, actions, *rest = self.fields(self.rows.index_select(0, index))
+        return (obs, actions.long(), *rest)
 
     def state_dict(self) -> dict:
-        """The filled part and the ring position, loadable with weights_only=True."""
+        """The filled part, one tensor per field (actions int64), and the ring position, loadable
+        with weights_only=True."""
+        filled = dict(zip(self._FIELDS, self.fields(self.rows[: self.size])))
+        filled["actions"] = filled["actions"].long()
         return {
-            **{name: getattr(self, name)[: self.size].cpu() for name in self._FIELDS},
+            # copies: tensors that view one storage as several dtypes cannot be saved
+            **{
+                name: view.to("cpu", memory_format=torch.contiguous_format, copy=True)
+                for name, view in filled.items()
+            },
             "position": self.position,
             "size": self.size,
         }
@@ -237,8 +306,8 @@ class ReplayMemory:
             raise CheckpointError(
                 f"the replay memory holds {size} transitions, more than buffer_size = {self.capacity}"
             )
-        for name in self._FIELDS:
-            getattr(self, name)[:size] = state[name]
+        for name, view in zip(self._FIELDS, self.fields(self.rows[:size])):
+            view.copy_(state[name])
         self.size = size
         self.position = int(state["position"]) % self.capacity
 
@@ -324,20 +393,31 @@ class Learner:
         if transitions is not None:
             self.memory.add(*transitions)
 
-    def update(self) -> torch.Tensor:
-        """One gradient step on a sampled batch; returns the loss (a detached scalar tensor)."""
+    def loss(self, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """The TD loss of a sampled batch: Huber (or squared) error of Q(s, a) to `td_target`."""
+        obs, actions, costs, next_obs, next_mask, dones, discounts = batch
         c = self.config
-        obs, actions, costs, next_obs, next_mask, dones, discounts = self.memory.sample(
-            c.batch_size, self.generator
-        )
         td = td_target(self.online, self.target, costs, next_obs, next_mask, dones, discounts, c.double_dqn)
         q = self.online(obs).gather(1, actions[:, None]).squeeze(1)
-        loss = nn.functional.smooth_l1_loss(q, td) if c.huber else nn.functional.mse_loss(q, td)
-        self.optimizer.zero_grad()
-        loss.backward()
+        return nn.functional.smooth_l1_loss(q, td) if c.huber else nn.functional.mse_loss(q, td)
+
+    def update(self) -> torch.Tensor:
+        """One gradient step on a sampled batch; returns the loss (a detached scalar tensor).
+
+        The arithmetic of zero_grad, backward, clip_grad_norm_, Adam's step and one lerp_ per
+        parameter, in fewer torch calls (here each call costs more than its arithmetic): the
+        batch is one index_select, the gradients come from autograd.grad, the clipping, Adam and
+        the target update are one foreach or fused call each.
+        """
+        c = self.config
+        loss = self.loss(self.memory.sample(c.batch_size, self.generator))
+        params = list(self.online.parameters())
+        grads = torch.autograd.grad(loss, params)
         if c.max_grad_norm > 0:
-            nn.utils.clip_grad_norm_(self.online.parameters(), c.max_grad_norm)
-        self.optimizer.step()
+            clip_grads_(grads, c.max_grad_norm)
+        for param, grad in zip(params, grads):
+            param.grad = grad
+        fused_adam_step(self.optimizer)
         self.gradient_steps += 1
         if self.gradient_steps % c.target_update_interval == 0:
             self._update_target()
@@ -346,8 +426,9 @@ class Learner:
     def _update_target(self) -> None:
         """Polyak averaging: target <- target + target_tau (online - target); 1 copies."""
         with torch.no_grad():
-            for target, online in zip(self.target.parameters(), self.online.parameters()):
-                target.lerp_(online, self.config.target_tau)
+            torch._foreach_lerp_(
+                list(self.target.parameters()), list(self.online.parameters()), self.config.target_tau
+            )
 
     def state_dict(self) -> dict:
         """Everything training needs to go on, loadable with weights_only=True."""
