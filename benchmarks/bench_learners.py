@@ -46,6 +46,17 @@ and its gap to the bound. Default scenarios: every instance of the paper's scena
         [--steps paper-1-y5=100000,paper-2=200000] [--learners ours,sb3-default,sb3-ours]
     python benchmarks/bench_learners.py --mode baselines [--scenarios ...] [--seeds 1]
         [--steps NAME=N,...]
+    python benchmarks/bench_learners.py --mode grad-step [--scenarios paper-2,paper-4-tau100]
+        [--preset default] [--grad-steps 4000] [--rounds 8] [--compile]
+
+`--mode grad-step`: gradient steps per second of the learner alone, the old path (before the step
+was made cheaper: `tests/dqn_reference.py`, seven replay gathers, zero_grad and backward,
+clip_grad_norm_, Adam's step(), a lerp_ per parameter) against the new one (`Learner.update`), in
+the same run on the same machine: two learners of the same seed and preset with the same replay
+memory (20k random transitions of the scenario's shape), their steps interleaved in `--rounds`
+rounds so that the load moves both alike; printed: the median steps/s of each over the rounds
+and their ratio. `--compile` adds the new path with `torch.compile` of its loss: the seconds of
+its first step (the compilation) and its steps/s after.
 """
 
 from __future__ import annotations
@@ -54,6 +65,7 @@ import argparse
 import contextlib
 import csv
 import math
+import os
 import statistics
 import sys
 import tempfile
@@ -382,9 +394,69 @@ def versus_baselines(names: list[str], seeds: int, budgets: dict[str, int]) -> N
     print("* proved optimal; otherwise the beam search's G. 'vs': how far below the baseline.")
 
 
+def grad_step_rates(names: list[str], preset: str, steps: int, rounds: int, compile_loss: bool) -> None:
+    """Gradient steps/s of the old and the new update path, interleaved in rounds (module doc)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from dqn_reference import FieldReplay, fill_at_random, reference_update
+
+    from planner.learning.dqn import Learner
+
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU; preset {preset}; "
+        f"{steps} gradient steps per path in {rounds} interleaved rounds; "
+        f"load average at start {os.getloadavg()[0]:.2f}"
+    )
+    for name in names:
+        scenario = load_scenario(name)
+        model = Model(scenario)
+        config = preset_config(preset, scenario)
+
+        def learner() -> Learner:
+            made = Learner(model, config, seed=0, device=torch.device("cpu"))
+            fill_at_random(made.memory, min(config.buffer_size, 20_000))
+            return made
+
+        old, new = learner(), learner()
+        replay = FieldReplay(old.memory)
+        paths = {"old": lambda: reference_update(old, replay), "new": new.update}
+        compile_text = ""
+        if compile_loss:
+            compiled = learner()
+            compiled.loss = torch.compile(compiled.loss)  # type: ignore[method-assign]
+            started = time.perf_counter()
+            compiled.update()
+            compile_text = (
+                f"; new + torch.compile: first step (compiling) {time.perf_counter() - started:.1f} s"
+            )
+            paths["new + torch.compile"] = compiled.update
+        for path in paths.values():  # warm-up: first calls allocate
+            for _ in range(50):
+                path()
+        rates: dict[str, list[float]] = {key: [] for key in paths}
+        per_round = max(1, steps // rounds)
+        for _ in range(rounds):
+            for key, path in paths.items():
+                started = time.perf_counter()
+                for _ in range(per_round):
+                    path()
+                rates[key].append(per_round / (time.perf_counter() - started))
+        medians = {key: statistics.median(values) for key, values in rates.items()}
+        print(
+            f"{name}: batch {config.batch_size}, hidden {list(config.hidden_sizes)}, "
+            f"{len(new.online.obs_scale)} inputs, {model.num_actions} actions{compile_text}"
+        )
+        for key, rate in medians.items():
+            spread = f"{min(rates[key]):,.0f}..{max(rates[key]):,.0f}"
+            print(
+                f"  {key:<20} {rate:7,.0f} gradient steps/s ({1e3 / rate:.2f} ms a step; rounds {spread})"
+                f"  x{rate / medians['old']:.2f} of old"
+            )
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--mode", choices=["sb3", "baselines"], default="sb3")
+    parser.add_argument("--mode", choices=["sb3", "baselines", "grad-step"], default="sb3")
     parser.add_argument(
         "--scenarios",
         default=None,
@@ -401,12 +473,28 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--eval-interval", type=int, default=2_000, metavar="STEPS")
     parser.add_argument("--learners", default=",".join(LEARNERS))
+    parser.add_argument("--preset", default="default", help="grad-step: the training preset")
+    parser.add_argument("--grad-steps", type=int, default=4_000, help="grad-step: steps per path")
+    parser.add_argument("--rounds", type=int, default=8, help="grad-step: interleaved rounds")
+    parser.add_argument(
+        "--compile", action="store_true", help="grad-step: also time the new path under torch.compile"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # as our preset: small networks run fastest on one thread
     try:
         budgets = {k: int(v) for k, v in (item.split("=") for item in (args.steps or "").split(",") if item)}
     except ValueError:
         parser.error(f"--steps {args.steps!r}: expected NAME=N,... with integer N")
+    if args.mode == "grad-step":
+        names = (args.scenarios or "paper-2,paper-4-tau100").split(",")
+        try:
+            for name in names:
+                load_scenario(name)
+            preset_config(args.preset, load_scenario(names[0]))
+        except (ScenarioError, ValueError) as exc:
+            parser.error(str(exc))
+        grad_step_rates(names, args.preset, args.grad_steps, args.rounds, args.compile)
+        return 0
     if args.mode == "baselines":
         names = (
             args.scenarios.split(",")
