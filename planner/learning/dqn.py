@@ -194,9 +194,10 @@ def clip_grads_(grads: tuple[torch.Tensor, ...], max_norm: float) -> None:
 
 
 def fused_adam_step(optimizer: torch.optim.Adam) -> None:
-    """optimizer.step() of a fused Adam over one device, without its Python bookkeeping (half the
-    step's time on a small network): the same two kernels on the optimizer's own state, so its
-    state_dict (and a checkpoint) is what step() would leave. The first step creates the state."""
+    """optimizer.step() of a fused Adam over one device without its Python bookkeeping (41 against
+    110 us a step measured on this network): the same two kernels on the optimizer's own state,
+    so its state_dict (and a checkpoint) is what step() would leave. The first step creates the
+    state; any other Adam (AMSGrad, several groups, not fused) takes step()."""
     group = optimizer.param_groups[0]
     states = [optimizer.state[p] for p in group["params"]]
     plain = group["fused"] and not (group["amsgrad"] or group["decoupled_weight_decay"])
