@@ -461,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
         "--scenarios",
         default=None,
         help="comma-separated (default: paper-1-y5,paper-2 for sb3, the paper's "
-        "scenarios 3, 4 and 5 for baselines)",
+        "scenarios 3, 4 and 5 for baselines, paper-2,paper-4-tau100 for grad-step)",
     )
     parser.add_argument("--seeds", type=int, default=None, help="default: 5 for sb3, 1 for baselines")
     parser.add_argument(
