@@ -16,7 +16,7 @@ all of them); model construction, the exact optimum's solve and our final checkp
 timed; our run writes no checkpoint inside the budget (SB3 writes none).
 
 Learners:
-- `ours`: `planner.train.train` with the `default` preset on the batched twin (masked everywhere),
+- `ours`: `planner.learning.train.train` with the `default` preset on the batched twin (masked everywhere),
   run for the whole budget (no stop at the optimum).
 - `sb3-default`: `stable_baselines3.DQN("MlpPolicy", env)` with all its defaults, on one
   `gymnasium.make("twin/AoI-v0")` env, raw observations and rewards.
@@ -250,9 +250,9 @@ def run_sb3(name: str, variant: str, steps: int, seed: int, eval_interval: int, 
 
 @contextlib.contextmanager
 def timed_greedy_episodes():
-    """Times the greedy evaluations `planner.train.train` runs: yields their (seconds, G) list."""
+    """Times the greedy evaluations `planner.learning.train.train` runs: yields their (seconds, G) list."""
     calls: list[tuple[float, float]] = []
-    original = planner.train.greedy_episode
+    original = planner.learning.train.greedy_episode
 
     def timed(network, model):
         now = time.perf_counter()
@@ -260,11 +260,11 @@ def timed_greedy_episodes():
         calls.append((time.perf_counter() - now, result[0]))
         return result
 
-    planner.train.greedy_episode = timed  # train() times its evaluations with its training
+    planner.learning.train.greedy_episode = timed  # train() times its evaluations with its training
     try:
         yield calls
     finally:
-        planner.train.greedy_episode = original
+        planner.learning.train.greedy_episode = original
 
 
 def run_ours(name: str, steps: int, seed: int, eval_interval: int, optimum: float) -> dict:
