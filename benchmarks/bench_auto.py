@@ -5,7 +5,8 @@ Run: .venv/bin/python benchmarks/bench_auto.py [--plan-seconds S] [--only NAME .
 Prints, one line per instance: auto's G, which candidate won, its seconds (the shipped DQN's load
 included), the shipped DQN's own G where there is one; the figures' DQN and
 bound (the beam search's G, or the exact optimum where the bound method is exact) beside it, the
-better of the two, and whether auto is at least as good (>=) or strictly better (>). Times are
+better of the two, and whether auto is at least as good (>=) or strictly better (>), and the best
+G known (benchmarks/results/best_plans.json, each plan replayed in the twin). Times are
 wall clock on whatever else the machine is running: `uptime` is printed first.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import sys
 import time
@@ -49,6 +51,8 @@ def main() -> None:
     args = parser.parse_args()
     print("load:", os.getloadavg())
     known = figures()
+    stored = ROOT / "benchmarks" / "results" / "best_plans.json"
+    plans = json.loads(stored.read_text()) if stored.exists() else {}
     names = args.only or [*known, *FIELDS]
     for name in names:
         model = Model(load_scenario(str(ROOT / name) if name in FIELDS else name))
@@ -68,6 +72,8 @@ def main() -> None:
             best = min(k["dqn"], k["bound"])
             mark = ">" if auto.sum_aoi < best - 0.005 else (">=" if auto.sum_aoi <= best + 0.005 else "WORSE")
             line += f" DQN {k['dqn']:8.2f}  {k['method']} {k['bound']:8.2f}  better {best:8.2f}  {mark}"
+        if name in plans:
+            line += f"  best known {model.sum_aoi(plans[name]['actions']):8.2f}"
         print(line, flush=True)
 
 

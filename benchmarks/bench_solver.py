@@ -9,7 +9,8 @@ Prints, one line per instance:
 - the beam search's G and time (width W) on every instance of scenarios 3, 4 and 5;
 - beside them, the distance-based policy's G and the random walk's mean G over N episodes;
 - the certified table: per instance of scenarios 3-5, the best G known (the least of the beam
-  search's, the DQN's in DIR/fig5*.csv, and the lower-bound search's own plans), its method, the
+  search's, the DQN's in DIR/fig5*.csv, the plans of benchmarks/results/best_plans.json, each
+  replayed in the twin, and the lower-bound search's own plans), its method, the
   certified lower bound (`certified_lower_bound` with a budget of N states, pruned by the best
   G), how the bound was obtained, the gap (G - bound) / bound and the seconds the bound took.
   With --out FILE the table is also written there as markdown (benchmarks/results/).
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import statistics
 import sys
@@ -88,11 +90,21 @@ def figure_g(figures: Path) -> dict[str, dict[str, float]]:
     return known
 
 
-def certified_row(name: str, known: dict[str, float], width: int | None, budget: int) -> list:
+def stored_plan_g(plans: dict[str, dict], name: str, model: Model) -> dict[str, float]:
+    """{"<method> (best_plans.json)": G} of the instance's stored plan, replayed (never trusted)."""
+    entry = plans.get(name)
+    if entry is None:
+        return {}
+    return {f"{entry['method']} (best_plans.json)": model.sum_aoi(entry["actions"])}
+
+
+def certified_row(
+    name: str, known: dict[str, float], width: int | None, budget: int, plans: dict | None = None
+) -> list:
     """[scenario, best G, method, lower bound, bound method, gap, seconds] of one instance."""
     model = Model(PRESETS[name])
     started = time.perf_counter()
-    candidates = dict(known)
+    candidates = dict(known) | stored_plan_g(plans or {}, name, model)
     if width is not None:
         candidates["beam"] = solve_beam(model, width=width).sum_aoi
     method, best = min(candidates.items(), key=lambda kv: kv[1])
@@ -108,6 +120,7 @@ def certified_row(name: str, known: dict[str, float], width: int | None, budget:
 
 def certified_table(args) -> list[list]:
     known = figure_g(Path(args.figures)) if args.figures else {}
+    plans = json.loads(Path(args.plans).read_text()) if args.plans else {}
     width = None if args.no_beam else args.width
     print(
         f"-- certified lower bounds, scenarios 3-5 (budget {args.bound_states:,} states; "
@@ -123,7 +136,7 @@ def certified_table(args) -> list[list]:
     for name in names("paper-3-") + names("paper-4-") + names("paper-5-"):
         if args.instances and name not in args.instances:
             continue
-        row = certified_row(name, known.get(name, {}), width, args.bound_states)
+        row = certified_row(name, known.get(name, {}), width, args.bound_states, plans)
         rows.append(row)
         print(
             f"{row[0]:<16} {row[1]:9.2f}  {row[2]:<32} {row[3]:11.2f}  {row[4]:<10} "
@@ -145,6 +158,7 @@ def markdown(rows: list[list], args) -> str:
     lines = [
         f"Certified lower bounds (benchmarks/bench_solver.py --only certified --bound-states "
         f"{args.bound_states}{' --figures ' + _shown(args.figures) if args.figures else ''}"
+        f"{' --plans ' + _shown(args.plans) if args.plans else ''}"
         f"{' --no-beam' if args.no_beam else ''}); seconds are wall clock, load average at the "
         f"end {os.getloadavg()[0]:.2f}.",
         "",
@@ -180,6 +194,11 @@ def main(argv: list[str] | None = None) -> int:
         "--figures",
         default=str(ROOT / "docs" / "figures"),
         help="where fig5*.csv give the DQN's G as candidates for the best G ('' for none)",
+    )
+    parser.add_argument(
+        "--plans",
+        default=str(ROOT / "benchmarks" / "results" / "best_plans.json"),
+        help="stored best plans (replayed) as candidates for the best G ('' for none)",
     )
     parser.add_argument(
         "--no-beam", action="store_true", help="certified table: take no fresh beam search as a candidate"

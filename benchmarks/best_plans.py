@@ -1,0 +1,113 @@
+"""The best plan known for each instance of scenarios 3-5: benchmarks/results/best_plans.json.
+
+Run: .venv/bin/python benchmarks/best_plans.py [--plan-seconds S] [--only NAME ...] [--exact]
+For each instance it runs `auto` (the shipped DQN as a seed, as `planner solve` does) with the
+budget, and with `--exact` the unbudgeted exact search seeded with the best G known, and keeps a plan
+only if its G, replayed in the twin, is below the one stored: the file only improves. Each entry
+holds the actions (the twin's action integers, and their [move, node] labels), G, the method that
+found it, its seconds and whether it is proven optimal. tests/test_best_plans.py replays every plan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from planner.cli.commands import auto_policy  # noqa: E402
+from planner.search.solver import SolverTimeout, solve_exact  # noqa: E402
+from twin.model import Model  # noqa: E402
+from twin.scenario import load_scenario  # noqa: E402
+
+BEST_PLANS = ROOT / "benchmarks" / "results" / "best_plans.json"
+INSTANCES = (
+    [f"paper-3-e{2**k}" for k in range(11)]
+    + [f"paper-4-tau{10 * k}" for k in range(1, 11)]
+    + [f"paper-5-k{k}" for k in range(5)]
+)
+
+
+def load_best_plans(path: Path = BEST_PLANS) -> dict[str, dict]:
+    if not path.exists():
+        return {}
+    return json.loads(path.read_text())
+
+
+def offer(
+    plans: dict[str, dict],
+    name: str,
+    model: Model,
+    actions: list[int],
+    method: str,
+    seconds: float,
+    optimal: bool,
+) -> bool:
+    """Store the plan if its replayed G beats the stored one (or proves the same G optimal)."""
+    g = model.sum_aoi(actions)  # checked replay: raises on an infeasible plan
+    old = plans.get(name)
+    better = (
+        old is None
+        or g < old["sum_aoi"] - 1e-9
+        or (optimal and not old["optimal"] and g <= old["sum_aoi"] + 1e-9)
+    )
+    if better:
+        plans[name] = {
+            "sum_aoi": round(g, 6),
+            "method": method,
+            "seconds": round(seconds, 2),
+            "optimal": optimal,
+            "actions": [int(a) for a in actions],
+            "labels": [model.action_label(a) for a in actions],
+        }
+    return better
+
+
+def save(plans: dict[str, dict], path: Path = BEST_PLANS) -> None:
+    ordered = {name: plans[name] for name in INSTANCES if name in plans}
+    path.write_text(json.dumps(ordered, indent=1) + "\n")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--plan-seconds", type=float, default=60.0)
+    parser.add_argument("--only", nargs="*", default=None)
+    parser.add_argument("--exact", action="store_true", help="also the unbudgeted exact search")
+    parser.add_argument("--exact-seconds", type=float, default=300.0)
+    args = parser.parse_args()
+    print("load:", os.getloadavg(), flush=True)
+    plans = load_best_plans()
+    for name in args.only or INSTANCES:
+        model = Model(load_scenario(name))
+        started = time.perf_counter()
+        policy = auto_policy(model, args.plan_seconds)
+        policy.reset(model)
+        auto = policy.last
+        seconds = time.perf_counter() - started
+        method = f"auto {args.plan_seconds:g} s ({auto.solution.method})"
+        kept = offer(plans, name, model, auto.actions, method, seconds, auto.solution.optimal)
+        print(
+            f"{name:<16} auto G = {auto.sum_aoi:8.2f} in {seconds:5.1f} s  {method}  {'kept' * kept}",
+            flush=True,
+        )
+        if args.exact:
+            started = time.perf_counter()
+            try:
+                exact = solve_exact(
+                    model, upper_bound=plans[name]["sum_aoi"], time_limit_s=args.exact_seconds
+                )
+                kept = offer(plans, name, model, exact.actions, "exact", time.perf_counter() - started, True)
+                print(f"{name:<16} exact G = {exact.sum_aoi:8.2f} in {exact.seconds:5.1f} s  {'kept' * kept}")
+            except (SolverTimeout, ValueError) as exc:
+                print(f"{name:<16} exact: {exc}", flush=True)
+        save(plans)
+    print("load:", os.getloadavg())
+
+
+if __name__ == "__main__":
+    main()
