@@ -257,3 +257,24 @@ def unbound_scenario(m: int, tau: int) -> Model:
 def test_exact_optimum_reaches_the_theorem_1_minimum_when_nothing_binds(m, tau):
     model = unbound_scenario(m, tau)
     assert solve_exact(model).sum_aoi == pytest.approx(theorem1_bounds(m, tau, 50)[0], abs=1e-12)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios())
+def test_the_exact_search_with_a_handed_in_bound_and_the_per_node_bound_keeps_the_optimum(scenario):
+    from planner.search.auto import fallback_plan
+    from planner.search.solver import add_node_bound
+
+    model = Model(scenario)
+    start = model.initial_state()
+    optimum = solve_exact(model).sum_aoi
+    weights, _, _ = cost_units(model)
+    bound = LowerBound(model, weights)
+    bound.add_dual(start, None)
+    add_node_bound(model, start, bound, None)  # only where some battery is below the slots left
+    if int(model.battery_max.min()) >= model.tau:
+        assert not bound.extra
+    upper = model.sum_aoi(fallback_plan(model, start))
+    found = solve_exact(model, upper_bound=upper, bound=bound)
+    assert found.sum_aoi == pytest.approx(optimum)
+    assert model.sum_aoi(found.actions) == pytest.approx(optimum)

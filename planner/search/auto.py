@@ -5,12 +5,15 @@ Candidates, in this order, each only improving the best so far:
    pays): `auto` never fails on a valid scenario;
 2. plans handed in (`seeds`, e.g. the shipped DQN's, played by the policy layer above);
 3. cyclic tours of the nodes, scheduled by the DP (`planner.search.tours`), shortest first;
-4. the beam search, widths doubling while its share of the budget lasts; then `solve_beam` itself
+4. the beam search, widths doubling while its share of the budget lasts (where the batteries bind,
+   first ranked by the rank and per-node bounds, before the dual bound is built); then `solve_beam` itself
    (width 3000, both rankings, unpruned) where its time, predicted from those passes, fits what is
    left: there `auto` is never worse than `planner solve --method beam`;
-5. the exact search, pruned by the best G so far: where it ends in budget, the plan is optimal;
-6. local search around the best plan (`planner.search.local`) for the rest of the budget, and the
-   exact search again (pruned by the better G) if the local search ends with a second or more left.
+5. the exact search, pruned by the best G so far and ranked by the bound built above: where it
+   ends in budget, the plan is optimal;
+6. local search around the best plan (`planner.search.local`) for the rest of the budget (less
+   EXACT_RETRY_SHARE where the exact search is tried), and the exact search again, pruned by the
+   better G, if a second or more is left.
 
 The budget is wall time (`seconds`: flights, `planner solve`) or, for results that must not depend
 on the machine (`seconds=None`: the sweep's `bound: auto`), fixed state counts and widths.
@@ -35,6 +38,7 @@ from planner.search.solver import (
     _Search,
     _sum_aoi_from,
     _trivial,
+    add_node_bound,
     solve_beam,
     solve_exact,
 )
@@ -44,6 +48,11 @@ from twin.model import Model, State
 DEFAULT_PLAN_SECONDS = 10.0
 # Shares of a wall-time budget: beam passes, dual tables, tours, exact; local search has what is left.
 BEAM_SHARE, DUAL_SHARE, TOURS_SHARE, EXACT_SHARE = 0.25, 0.55, 0.2, 0.15
+NODE_SHARE = 0.2  # the per-node relaxation's tables, where the batteries bind
+NODE_BEAM_SHARE = 0.45  # the beam ranked by it, before the dual (the better ranking there)
+# Past EXACT_MAX_SLOTS, the exact search is tried only where every e_max is at most this: few
+# updates, few states (paper-3-e1 and e2 are proven in 16-19 s at tau = 100; e8 is not in minutes)
+EXACT_MAX_BATTERY = 4
 # Beam widths: doubling from the first while the share lasts, up to the solver's default.
 BEAM_WIDTH_START, BEAM_WIDTH_MAX = 50, 3200
 # The exact search is tried only where its slot arrays stay small (states x children x 2M ints)
@@ -52,6 +61,10 @@ BEAM_WIDTH_START, BEAM_WIDTH_MAX = 50, 3200
 EXACT_MAX_NODES = 4
 EXACT_MAX_SLOTS = 40
 EXACT_RETRY_MIN_S = 1.0  # budget left after the local search worth a second exact search
+# Where the exact search is tried, the local search leaves it this share of the budget for the second
+# try, pruned by the local search's better G (paper-4-tau30: the local search's 96.33 became 96 only
+# at load 0.9 before; the proof from 96.33 takes 5,499 states).
+EXACT_RETRY_SHARE = 0.3
 SEED_LOCAL_SHARE = 0.4  # of the budget kept for the local search when a seed plan is handed in
 # `solve_beam` runs only where its predicted time is at most this share of the budget left: the
 # prediction scales auto's widest pass linearly in width, and its bound's dual costs are extra.
@@ -80,13 +93,17 @@ class AutoSolution:
 
 
 class _RankOnly:
-    """A bound's rank relaxation alone, for the beam passes ranked by it."""
+    """A bound without its dual relaxation (the rank bound and the `extra` ones, e.g. the per-node
+    bound), for the beam passes ranked by it."""
 
     def __init__(self, bound: LowerBound):
         self.weights, self.integral, self._bound = bound.weights, bound.integral, bound
 
     def __call__(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
-        return self._bound.rank(slot, cell, aoi, battery)
+        value = self._bound.rank(slot, cell, aoi, battery)
+        for extra in self._bound.extra:
+            value = np.maximum(value, extra(slot, cell, aoi, battery))
+        return value
 
 
 def fallback_plan(model: Model, state: State) -> list[int]:
@@ -156,6 +173,41 @@ def solve_auto(
             offer("tours", seed.actions)
     except _Expired:
         pass
+    # the per-node relaxation where the batteries bind (some e_max below the slots left): tight and
+    # cheap there (paper-3-e8: 0.2 s of CPU, against 2.1 s for the dual), so the beam first ranks by
+    # it with the rank bound, before the dual is built: at width 4000 it reaches 1080.67 on paper-3-e8
+    # (today's beam 1082.33), 1286.33 on e4 and 974.33 on e16, 1.4-1.8 s of CPU each
+    try:
+        add_node_bound(model, state, bound, until(NODE_SHARE))
+    except _Expired:
+        say("   per-node bound: out of its share of the budget")
+
+    def beams(rankings: list, share: float) -> tuple[int | None, float, bool]:
+        """Beam passes of doubling width while `share` of the budget lasts (a pass cut by the deadline
+        is dropped, the last whole one kept), each pruned by the best G so far: (widest whole pass,
+        its seconds, whether a pass proved the best G optimal)."""
+        beam_deadline = until(share)
+        width, widest, widest_s = BEAM_WIDTH_START, None, math.inf
+        while width <= (FIXED_BEAM_WIDTH if seconds is None else BEAM_WIDTH_MAX):
+            pass_started = time.perf_counter()
+            try:
+                for ranking in rankings:
+                    # pruned by the best G: an exhaustive pass that finds nothing better proves it optimal
+                    target = round(best_g / unit) if integral else best_g / unit
+                    found, _, complete, _ = _Search(model, state, ranking, width, target, beam_deadline).run()
+                    offer("beam", found)
+                    if complete:  # the width never bound: that beam was the exact search
+                        return widest, widest_s, True
+            except _Expired:
+                break
+            widest, widest_s = width, time.perf_counter() - pass_started
+            width *= 2
+        return widest, widest_s, False
+
+    exhaustive = "proven optimal: the beam never dropped a state, so it was the exact search"
+    if bound.extra:
+        if beams([_RankOnly(bound)], NODE_BEAM_SHARE)[2]:
+            return _finish(model, state, best_actions, best_name, candidates, started, True, exhaustive)
     # the dual bound (55% of the budget: 1-6 s at tau = 100 on a loaded 2-core machine): the beam
     # ranked by the rank bound alone is poor on long horizons (paper-5-k1:
     # nothing below the tours' 636 at width 1600; with the dual, 273); it helps the local search too
@@ -163,28 +215,13 @@ def solve_auto(
         bound.add_dual(state, until(DUAL_SHARE))
     except _Expired:
         say("   dual bound: out of its share of the budget (the searches rank by the rank bound)")
-    # 4. the beam search: widths doubling from BEAM_WIDTH_START while its share lasts (a pass cut
-    # by the deadline is dropped, the last whole one kept), each pruned by the best G so far; at
-    # each width ranked by the rank bound alone, then with the dual bound too, as `solve_beam` does:
-    # neither ranking wins everywhere (field-15x15: rank 632, dual nothing below the tours' 690)
-    beam_deadline = until(BEAM_SHARE)
+    # 4. the beam search, at each width ranked by the rank bound alone (with the per-node bound where
+    # it is built), then with the dual bound too, as `solve_beam` does: neither ranking wins
+    # everywhere (field-15x15: rank 632, dual nothing below the tours' 690)
     rankings = [_RankOnly(bound), bound] if bound.duals else [bound]
-    width, widest, widest_s = BEAM_WIDTH_START, None, math.inf
-    while width <= (FIXED_BEAM_WIDTH if seconds is None else BEAM_WIDTH_MAX):
-        pass_started = time.perf_counter()
-        try:
-            for ranking in rankings:
-                # pruned by the best G: an exhaustive pass that finds nothing better proves it optimal
-                target = round(best_g / unit) if integral else best_g / unit
-                found, _, complete, _ = _Search(model, state, ranking, width, target, beam_deadline).run()
-                offer("beam", found)
-                if complete:  # the width never bound: that beam was the exact search
-                    reason = "proven optimal: the beam never dropped a state, so it was the exact search"
-                    return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
-        except _Expired:
-            break
-        widest, widest_s = width, time.perf_counter() - pass_started
-        width *= 2
+    widest, widest_s, proven = beams(rankings, BEAM_SHARE)
+    if proven:
+        return _finish(model, state, best_actions, best_name, candidates, started, True, exhaustive)
     say(f"   beam: widest whole pass {widest} states per slot")
     # today's beam search itself, unpruned (pruning would change which states it keeps), so that
     # auto is never worse than `planner solve --method beam` wherever that fits the budget
@@ -200,19 +237,27 @@ def solve_auto(
                 f"   beam {DEFAULT_BEAM_WIDTH}: left out (predicted {predicted_s:.1f} s, {left_s:.1f} s left)"
             )
     # 5. the exact search, pruned by the best G so far
-    exact_ok = model.num_nodes <= EXACT_MAX_NODES and model.tau - state.slot < EXACT_MAX_SLOTS
+    # with a wall-time budget, long horizons too where every battery is tiny (EXACT_MAX_BATTERY)
+    slots_left = model.tau - state.slot + 1
+    tiny = seconds is not None and int(model.battery_max.max()) <= EXACT_MAX_BATTERY
+    exact_ok = model.num_nodes <= EXACT_MAX_NODES and (slots_left <= EXACT_MAX_SLOTS or tiny)
     if exact_ok:
-        proven = _try_exact(model, state, best_g, None if seconds is None else EXACT_SHARE * seconds, say)
+        proven = _try_exact(
+            model, state, best_g, None if seconds is None else EXACT_SHARE * seconds, say, bound
+        )
         if proven is not None:
             offer("exact", proven.actions)
             reason = f"proven optimal by the exact search in {proven.seconds:.1f} s"
             return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
     # 6. local search around the best plan
+    local_deadline = deadline
+    if exact_ok and deadline is not None:
+        local_deadline = max(time.perf_counter(), deadline - EXACT_RETRY_SHARE * seconds)
     local = improve(
         model,
         state,
         best_actions,
-        deadline=deadline,
+        deadline=local_deadline,
         state_budget=FIXED_LOCAL_STATES if seconds is None else None,
         bound=bound,
         progress=lambda g: say(f"   local search: G = {g:.6g}  ({time.perf_counter() - started:.1f} s)"),
@@ -224,7 +269,7 @@ def solve_auto(
     # the local search ended before the budget: the exact search again, pruned by its better G
     left = None if deadline is None else deadline - time.perf_counter()
     if exact_ok and seconds is not None and left is not None and left > EXACT_RETRY_MIN_S:
-        proven = _try_exact(model, state, best_g, left, say)
+        proven = _try_exact(model, state, best_g, left, say, bound)
         if proven is not None:
             offer("exact", proven.actions)
             reason = f"proven optimal by the exact search after the local search, in {proven.seconds:.1f} s"
@@ -232,8 +277,9 @@ def solve_auto(
     return _finish(model, state, best_actions, best_name, candidates, started, False, "")
 
 
-def _try_exact(model, state, best_g, time_limit_s, say) -> Solution | None:
-    """The optimum if the exact search, pruned by `best_g`, proves it within the limit, else None."""
+def _try_exact(model, state, best_g, time_limit_s, say, bound) -> Solution | None:
+    """The optimum if the exact search, pruned by `best_g` and ranked by auto's `bound` (its dual
+    tables built already), proves it within the limit, else None."""
     try:
         return solve_exact(
             model,
@@ -241,6 +287,7 @@ def _try_exact(model, state, best_g, time_limit_s, say) -> Solution | None:
             upper_bound=best_g,
             time_limit_s=time_limit_s,
             state_budget=FIXED_EXACT_STATES if time_limit_s is None else None,
+            bound=bound,
         )
     except SolverTimeout as exc:
         say(f"   exact: not proven in budget ({exc})")

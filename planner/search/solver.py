@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.search.bounds import FLOAT_RTOL, LowerBound, _check, _Expired, cost_units
+from planner.search.lower_bound_nodes import NODE_TABLES_KEPT, NodeBound
 from twin.model import IDLE, MOVES, Model, State
 
 DEFAULT_BEAM_WIDTH = 3000
@@ -340,15 +341,19 @@ def solve_exact(
     upper_bound: float | None = None,
     beam_width: int = DEFAULT_BEAM_WIDTH,
     state_budget: int | None = None,
+    bound: LowerBound | None = None,
 ) -> Solution:
     """The optimal schedule from `state` (default s(1)) by dynamic programming with dominance and
     bound pruning. Raises SolverTimeout past `time_limit_s`, when one slot would need more than
     EXACT_STATE_LIMIT states, or past `state_budget` states expanded by the exact pass (a limit
     that, unlike time, gives the same answer on every machine). `upper_bound`: a G known to be
-    achievable (default: the beam searches' of `beam_width`)."""
+    achievable (default: the beam searches' of `beam_width`). `bound`: a `LowerBound` from `state`
+    whose dual tables are built already (with `upper_bound`: `auto` hands in its own, so the exact
+    search spends its budget on states, not on tables: paper-4-tau30 proves 96 from 96.33 in 5,499
+    states, and the tables took nearly all of its 31 s at load 6)."""
 
     def search(state: State, deadline: float | None) -> tuple[list[int], bool, int]:
-        actions, expanded = _exact(model, state, upper_bound, beam_width, deadline, state_budget)
+        actions, expanded = _exact(model, state, upper_bound, beam_width, deadline, state_budget, bound)
         return actions, True, expanded
 
     return _solve(model, state, "exact", time_limit_s, search)
@@ -362,6 +367,20 @@ def solve_best_known(model: Model, exact_time_limit_s: float) -> Solution:
         return solve_beam(model)
 
 
+def add_node_bound(model: Model, state: State, bound: LowerBound, deadline: float | None) -> None:
+    """Add the per-node relaxation (`NodeBound`) to `bound` where the batteries bind (some e_max
+    below the slots left: no node can send every slot) and its tables fit. Elsewhere it is weak and
+    its tables cost more than it prunes (paper-4-tau30: 5,194 states instead of 5,499, 46 s instead
+    of 31.5 s at load 6)."""
+    if not NodeBound.fits(model) or model.battery_max.min() >= model.tau - state.slot + 1:
+        return
+    nodes = NodeBound(model, bound.weights)
+    if nodes.kept_entries(state.slot) > NODE_TABLES_KEPT:
+        return
+    nodes.solve(state.slot, deadline, keep=True)
+    bound.extra.append(nodes)
+
+
 def _exact(
     model: Model,
     state: State,
@@ -369,10 +388,11 @@ def _exact(
     beam_width: int,
     deadline: float | None,
     state_budget: int | None = None,
+    given_bound: LowerBound | None = None,
 ) -> tuple[list[int], int]:
     """(optimal actions, states expanded) of `solve_exact`."""
     weights, unit, integral = cost_units(model)
-    bound = LowerBound(model, weights)
+    bound = LowerBound(model, weights) if given_bound is None or upper_bound is None else given_bound
     incumbent, expanded = None, 0
     if upper_bound is None:
         incumbent, best, complete, expanded = _two_beams(
@@ -381,8 +401,11 @@ def _exact(
         if complete:  # the width never bound: that search was exhaustive
             return incumbent, expanded
     else:
-        bound.add_dual(state, deadline, refine=True)
+        if bound is not given_bound:
+            bound.add_dual(state, deadline, refine=True)
         best = _upper_units(upper_bound, unit, integral)
+    if bound is not given_bound:
+        add_node_bound(model, state, bound, deadline)
     actions, _, _, more = _Search(model, state, bound, None, best, deadline, state_budget).run()
     if actions is None:  # nothing beat the beam searches' schedule: it was optimal
         actions = incumbent
