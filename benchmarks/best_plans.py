@@ -3,7 +3,8 @@
 Run: .venv/bin/python benchmarks/best_plans.py [--plan-seconds S] [--only NAME ...] [--exact]
 For each instance it runs `auto` (the shipped DQN as a seed, as `planner solve` does) with the
 budget, and with `--exact` the unbudgeted exact search seeded with the best G known, and keeps a plan
-only if its G, replayed in the twin, is below the one stored: the file only improves. Each entry
+only if its G, replayed in the twin, is below the one stored: the file only improves; each
+paper-3 plan is offered to the next larger e_max too (still feasible: monotone in e_max). Each entry
 holds the actions (the twin's action integers, and their [move, node] labels), G, the method that
 found it, its seconds and whether it is proven optimal. tests/test_best_plans.py replays every plan.
 """
@@ -68,6 +69,19 @@ def offer(
     return better
 
 
+def warm_start(plans: dict[str, dict]) -> None:
+    """Offer each paper-3 plan to the next larger e_max: the batteries only grow, so it stays feasible
+    with the same G (replayed), and the stored G are monotone in e_max."""
+    for k in range(10):
+        small, large = f"paper-3-e{2**k}", f"paper-3-e{2 ** (k + 1)}"
+        if small in plans:
+            entry = plans[small]
+            method = f"{small}'s plan ({entry['method']})"
+            offer(
+                plans, large, Model(load_scenario(large)), entry["actions"], method, entry["seconds"], False
+            )
+
+
 def save(plans: dict[str, dict], path: Path = BEST_PLANS) -> None:
     ordered = {name: plans[name] for name in INSTANCES if name in plans}
     path.write_text(json.dumps(ordered, indent=1) + "\n")
@@ -102,10 +116,16 @@ def main() -> None:
                     model, upper_bound=plans[name]["sum_aoi"], time_limit_s=args.exact_seconds
                 )
                 kept = offer(plans, name, model, exact.actions, "exact", time.perf_counter() - started, True)
-                print(f"{name:<16} exact G = {exact.sum_aoi:8.2f} in {exact.seconds:5.1f} s  {'kept' * kept}")
+                print(
+                    f"{name:<16} exact G = {exact.sum_aoi:8.2f} in {exact.seconds:5.1f} s "
+                    f"({exact.states_expanded:,} states)  {'kept' * kept}  load {os.getloadavg()[0]:.1f}"
+                )
             except (SolverTimeout, ValueError) as exc:
-                print(f"{name:<16} exact: {exc}", flush=True)
+                seconds = time.perf_counter() - started
+                print(f"{name:<16} exact: {exc} ({seconds:.0f} s, load {os.getloadavg()[0]:.1f})", flush=True)
         save(plans)
+    warm_start(plans)
+    save(plans)
     print("load:", os.getloadavg())
 
 

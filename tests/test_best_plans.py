@@ -31,3 +31,10 @@ def test_a_stored_plan_replays_to_its_stored_g(name):
         entry["sum_aoi"], abs=1e-6
     )  # raises if infeasible
     assert [model.action_label(a) for a in entry["actions"]] == entry["labels"]
+
+
+def test_the_stored_g_are_monotone_in_e_max():
+    # a plan for e_max is feasible with the larger batteries of 2 e_max (benchmarks/best_plans.py
+    # offers it there), so the best G known can only fall as e_max grows
+    g = [PLANS[f"paper-3-e{2**k}"]["sum_aoi"] for k in range(11)]
+    assert all(later <= earlier + 1e-9 for earlier, later in zip(g, g[1:]))

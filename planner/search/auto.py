@@ -12,8 +12,8 @@ Candidates, in this order, each only improving the best so far:
 5. the exact search, pruned by the best G so far and ranked by the bound built above: where it
    ends in budget, the plan is optimal;
 6. local search around the best plan (`planner.search.local`) for the rest of the budget (less
-   EXACT_RETRY_SHARE where the exact search is tried), and the exact search again, pruned by the
-   better G, if a second or more is left.
+   EXACT_RETRY_SHARE where the exact search can end: up to 30 slots, or tiny batteries), and the
+   exact search again, pruned by the better G, if a second or more is left.
 
 The budget is wall time (`seconds`: flights, `planner solve`) or, for results that must not depend
 on the machine (`seconds=None`: the sweep's `bound: auto`), fixed state counts and widths.
@@ -65,6 +65,9 @@ EXACT_RETRY_MIN_S = 1.0  # budget left after the local search worth a second exa
 # try, pruned by the local search's better G (paper-4-tau30: the local search's 96.33 became 96 only
 # at load 0.9 before; the proof from 96.33 takes 5,499 states).
 EXACT_RETRY_SHARE = 0.3
+# ... only up to this many slots (or tiny batteries): at tau = 40 the proof takes 4.6M states, far
+# beyond a 10 s budget, and the share is better spent on the local search
+EXACT_RETRY_MAX_SLOTS = 30
 SEED_LOCAL_SHARE = 0.4  # of the budget kept for the local search when a seed plan is handed in
 # `solve_beam` runs only where its predicted time is at most this share of the budget left: the
 # prediction scales auto's widest pass linearly in width, and its bound's dual costs are extra.
@@ -251,7 +254,7 @@ def solve_auto(
             return _finish(model, state, best_actions, best_name, candidates, started, True, reason)
     # 6. local search around the best plan
     local_deadline = deadline
-    if exact_ok and deadline is not None:
+    if exact_ok and deadline is not None and (slots_left <= EXACT_RETRY_MAX_SLOTS or tiny):
         local_deadline = max(time.perf_counter(), deadline - EXACT_RETRY_SHARE * seconds)
     local = improve(
         model,
