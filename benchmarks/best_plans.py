@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -22,7 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner.cli.commands import auto_policy  # noqa: E402
-from planner.search.solver import SolverTimeout, solve_exact  # noqa: E402
+from planner.search.bounds import LowerBound, cost_units  # noqa: E402
+from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import load_scenario  # noqa: E402
 
@@ -69,6 +71,18 @@ def offer(
     return better
 
 
+def node_beam(model: Model, width: int) -> list[int] | None:
+    """The beam of `width` ranked by the rank and per-node bounds (as `auto` ranks where batteries
+    bind), without a time limit; None where the per-node bound is not built."""
+    weights, _, _ = cost_units(model)
+    bound, start = LowerBound(model, weights), model.initial_state()
+    add_node_bound(model, start, bound, None)
+    if not bound.extra:
+        return None
+    actions, _, _, _ = _Search(model, start, bound, width, math.inf, None).run()
+    return actions
+
+
 def warm_start(plans: dict[str, dict]) -> None:
     """Offer each paper-3 plan to the next larger e_max: the batteries only grow, so it stays feasible
     with the same G (replayed), and the stored G are monotone in e_max."""
@@ -93,6 +107,7 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", default=None)
     parser.add_argument("--exact", action="store_true", help="also the unbudgeted exact search")
     parser.add_argument("--exact-seconds", type=float, default=300.0)
+    parser.add_argument("--node-beam", type=int, default=0, help="also the per-node beam of this width")
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
     plans = load_best_plans()
@@ -109,6 +124,17 @@ def main() -> None:
             f"{name:<16} auto G = {auto.sum_aoi:8.2f} in {seconds:5.1f} s  {method}  {'kept' * kept}",
             flush=True,
         )
+        if args.node_beam:
+            started = time.perf_counter()
+            actions = node_beam(model, args.node_beam)
+            if actions is not None:
+                seconds = time.perf_counter() - started
+                method = f"beam {args.node_beam} ranked by the rank + per-node bounds"
+                kept = offer(plans, name, model, actions, method, seconds, False)
+                print(
+                    f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} in {seconds:5.1f} s "
+                    f"{'kept' * kept}"
+                )
         if args.exact:
             started = time.perf_counter()
             try:

@@ -33,6 +33,10 @@ from twin.model import IDLE, MOVES, Model, State
 DEFAULT_BEAM_WIDTH = 3000
 # Beyond this many states in one slot the exact search gives up (memory grows with it).
 EXACT_STATE_LIMIT = 3_000_000
+# The per-node bound's tables kept for the searches (`add_node_bound`), in entries of 4 bytes: twice
+# the lower-bound module's NODE_TABLES_KEPT, so that paper-3-e64 (117M entries, 470 MB) has them too
+# (its beam ranked by them: 712.33 at width 4000, against 751 from auto's 40 s without).
+NODE_BOUND_KEPT = 2 * NODE_TABLES_KEPT
 
 
 # and this many of those just cheaper than it, in blocks of this many states.
@@ -375,7 +379,7 @@ def add_node_bound(model: Model, state: State, bound: LowerBound, deadline: floa
     if not NodeBound.fits(model) or model.battery_max.min() >= model.tau - state.slot + 1:
         return
     nodes = NodeBound(model, bound.weights)
-    if nodes.kept_entries(state.slot) > NODE_TABLES_KEPT:
+    if nodes.kept_entries(state.slot) > NODE_BOUND_KEPT:
         return
     nodes.solve(state.slot, deadline, keep=True)
     bound.extra.append(nodes)
