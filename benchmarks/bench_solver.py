@@ -2,7 +2,8 @@
 scenarios 3-5 the best known G against a certified lower bound.
 
 Run: .venv/bin/python benchmarks/bench_solver.py [--time-limit S] [--width W] [--episodes N]
-     [--bound-states N] [--figures DIR] [--only certified] [--out FILE]
+     [--bound-states N] [--bound-entries N] [--figures DIR] [--known-g FILE ...]
+     [--only certified] [--instances NAME ...] [--out FILE]
 Prints, one line per instance:
 - the exact optimum and its time on scenarios 1 and 2, and on scenario 4 by tau, each with a
   limit of S seconds ("solved in X s", or the reason it gave up);
@@ -30,7 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner.policies.base import run_episode  # noqa: E402
 from planner.policies.baselines import DistancePolicy, RandomWalkPolicy  # noqa: E402
-from planner.search.lower_bound import DEFAULT_STATE_BUDGET, certified_lower_bound, gap  # noqa: E402
+from planner.search.lower_bound import (  # noqa: E402
+    DEFAULT_STATE_BUDGET,
+    WIDE_TABLE_ENTRIES,
+    certified_lower_bound,
+    gap,
+)
 from planner.search.solver import DEFAULT_BEAM_WIDTH, SolverTimeout, solve_beam, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import PRESETS  # noqa: E402
@@ -88,7 +94,9 @@ def figure_g(figures: Path) -> dict[str, dict[str, float]]:
     return known
 
 
-def certified_row(name: str, known: dict[str, float], width: int | None, budget: int) -> list:
+def certified_row(
+    name: str, known: dict[str, float], width: int | None, budget: int, entries: int = WIDE_TABLE_ENTRIES
+) -> list:
     """[scenario, best G, method, lower bound, bound method, gap, seconds] of one instance."""
     model = Model(PRESETS[name])
     started = time.perf_counter()
@@ -96,7 +104,7 @@ def certified_row(name: str, known: dict[str, float], width: int | None, budget:
     if width is not None:
         candidates["beam"] = solve_beam(model, width=width).sum_aoi
     method, best = min(candidates.items(), key=lambda kv: kv[1])
-    found = certified_lower_bound(model, state_budget=budget, upper_bound=best)
+    found = certified_lower_bound(model, state_budget=budget, upper_bound=best, wide_entries=entries)
     if found.method == "exact":  # the search finished: its value is the optimum
         if found.value < best - 1e-9:
             method, best = "exact", found.value
@@ -106,8 +114,27 @@ def certified_row(name: str, known: dict[str, float], width: int | None, budget:
     return [name, best, method, found.value, found.method, gap(best, found.value), seconds]
 
 
+def table_g(path: Path) -> dict[str, dict[str, float]]:
+    """scenario -> {column: G} from a markdown table whose rows start `| paper-... | G | method |`
+    (the README's per-instance table of auto's plans): the G of a schedule found."""
+    known: dict[str, dict[str, float]] = {}
+    for line in path.read_text(encoding="utf-8").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 3 or cells[0] not in PRESETS:
+            continue
+        try:
+            g = float(cells[1].split()[0])
+        except (ValueError, IndexError):
+            continue
+        known.setdefault(cells[0], {})[f"{cells[2]} ({path.name})"] = g
+    return known
+
+
 def certified_table(args) -> list[list]:
     known = figure_g(Path(args.figures)) if args.figures else {}
+    for path in args.known_g or []:
+        for name, columns in table_g(Path(path)).items():
+            known.setdefault(name, {}).update(columns)
     width = None if args.no_beam else args.width
     print(
         f"-- certified lower bounds, scenarios 3-5 (budget {args.bound_states:,} states; "
@@ -123,7 +150,7 @@ def certified_table(args) -> list[list]:
     for name in names("paper-3-") + names("paper-4-") + names("paper-5-"):
         if args.instances and name not in args.instances:
             continue
-        row = certified_row(name, known.get(name, {}), width, args.bound_states)
+        row = certified_row(name, known.get(name, {}), width, args.bound_states, args.bound_entries)
         rows.append(row)
         print(
             f"{row[0]:<16} {row[1]:9.2f}  {row[2]:<32} {row[3]:11.2f}  {row[4]:<10} "
@@ -144,7 +171,9 @@ def _shown(path: str) -> str:
 def markdown(rows: list[list], args) -> str:
     lines = [
         f"Certified lower bounds (benchmarks/bench_solver.py --only certified --bound-states "
-        f"{args.bound_states}{' --figures ' + _shown(args.figures) if args.figures else ''}"
+        f"{args.bound_states} --bound-entries {args.bound_entries}"
+        f"{' --figures ' + _shown(args.figures) if args.figures else ''}"
+        f"{' --known-g ' + ' '.join(_shown(p) for p in args.known_g) if args.known_g else ''}"
         f"{' --no-beam' if args.no_beam else ''}); seconds are wall clock, load average at the "
         f"end {os.getloadavg()[0]:.2f}.",
         "",
@@ -177,9 +206,24 @@ def main(argv: list[str] | None = None) -> int:
         help=f"states the lower-bound search may expand per instance (default {DEFAULT_STATE_BUDGET:,})",
     )
     parser.add_argument(
+        "--bound-entries",
+        type=int,
+        default=WIDE_TABLE_ENTRIES,
+        help="entries of the wide root dual relaxation's one-slot table: a larger AoI cap, tighter "
+        f"where ages grow long, slower (default {WIDE_TABLE_ENTRIES:,})",
+    )
+    parser.add_argument(
         "--figures",
         default=str(ROOT / "docs" / "figures"),
         help="where fig5*.csv give the DQN's G as candidates for the best G ('' for none)",
+    )
+    parser.add_argument(
+        "--known-g",
+        nargs="*",
+        default=None,
+        metavar="FILE",
+        help="certified table: markdown tables with rows `| scenario | G | method |` (the README's "
+        "table of auto's plans) whose G are candidates for the best G too",
     )
     parser.add_argument(
         "--no-beam", action="store_true", help="certified table: take no fresh beam search as a candidate"

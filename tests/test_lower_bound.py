@@ -10,7 +10,7 @@ from test_solver import exhaustive_cost_to_go, reachable_states, small_scenarios
 
 from planner.policies.base import run_episode
 from planner.policies.baselines import DistancePolicy
-from planner.search.bounds import cost_units
+from planner.search.bounds import LowerBound, cost_units
 from planner.search.lower_bound import certified_lower_bound, certify, gap, meets
 from planner.search.lower_bound_nodes import NodeBound
 from planner.search.solver import solve_beam, solve_exact
@@ -123,3 +123,23 @@ def test_per_node_relaxation_is_the_optimum_with_one_node():
     root = model.initial_state()
     at = nodes(1, np.array([model.cell_index(root.cell)]), np.array([root.aoi]), np.array([root.battery]))
     assert at[0] * unit == solve_exact(model).sum_aoi == 18
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios(), st.integers(20, 400), st.integers(0, 4))
+def test_dual_climb_stopped_after_some_tables_is_sound_and_grows_with_them(scenario, entries, evaluations):
+    """The root dual with its node-by-node climb cut after a few tables (as the wide relaxation
+    runs): never above the optimum, and no weaker with more tables."""
+    model = Model(scenario)
+    optimum = exhaustive_cost_to_go(model)(model.initial_state())
+    weights, unit, _ = cost_units(model)
+    root = model.initial_state()
+
+    def dual(tables: int | None) -> float:
+        found = LowerBound(model, weights).add_dual(
+            root, refine=True, table_entries=entries, keep=False, evaluations=tables
+        )
+        return found * unit
+
+    fewer, more, unlimited = dual(evaluations), dual(evaluations + 2), dual(None)
+    assert fewer <= more <= unlimited <= optimum + 1e-6 * max(1.0, optimum)

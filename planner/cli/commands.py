@@ -100,7 +100,13 @@ def cmd_solve(args) -> int:
         solution = solve(model, method=args.method, time_limit_s=args.time_limit)
     seconds = time.perf_counter() - started
     # a certified lower bound on G for every method: the plan is optimal only where they meet
-    cert = certify(model, solution.sum_aoi, solution.optimal, state_budget=args.bound_states)
+    cert = certify(
+        model,
+        solution.sum_aoi,
+        solution.optimal,
+        state_budget=args.bound_states,
+        wide_entries=args.bound_entries,
+    )
     pairs = actions_as_pairs(model, solution.actions)
     if args.json:
         _print_json(

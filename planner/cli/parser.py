@@ -20,6 +20,7 @@ from planner.cli.commands import (
 from planner.experiments.reproduce import FIGURES as REPRODUCE_FIGURES
 from planner.learning.train_args import add_train_arguments
 from planner.search.lower_bound import DEFAULT_STATE_BUDGET as LOWER_BOUND_STATES
+from planner.search.lower_bound import WIDE_TABLE_ENTRIES as LOWER_BOUND_ENTRIES
 
 
 def _add_wind_argument(p) -> None:
@@ -182,6 +183,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="states the lower-bound search may expand when the plan is not proved optimal "
         f"(default {LOWER_BOUND_STATES:,})",
+    )
+    p.add_argument(
+        "--bound-entries",
+        type=_positive_int,
+        default=LOWER_BOUND_ENTRIES,
+        metavar="N",
+        help="entries of one slot's table of the wide dual relaxation: more raise its AoI cap, a "
+        "tighter bound where ages grow long (scenario 3), and take longer "
+        f"(default {LOWER_BOUND_ENTRIES:,})",
     )
     p.add_argument(
         "--json",

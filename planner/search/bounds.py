@@ -27,6 +27,10 @@ TABLE_MARGIN = 1e-3
 _NEVER = 1 << 40  # an offset beyond any horizon: the node cannot be updated again
 
 
+class _OutOfEvaluations(Exception):
+    """`add_dual` solved as many tables as it was given: the best price so far stands."""
+
+
 class _Expired(Exception):
     """The deadline passed (turned into a SolverTimeout naming the search and its limit)."""
 
@@ -83,6 +87,7 @@ class LowerBound:
         self._reach_slot = None
         self._reach = None
         self.duals = []  # (mu, tables) of the dual relaxation
+        self.mu: np.ndarray | None = None  # the price add_dual found (per node, cost units per quantum)
         self.extra: list = []  # more admissible bounds: callables like __call__ (cost units)
 
     # --- rank relaxation -------------------------------------------------------------------------
@@ -136,12 +141,15 @@ class LowerBound:
         refine: bool = False,
         table_entries: int = RELAXED_TABLE_ENTRIES,
         keep: bool = True,
+        evaluations: int | None = None,
     ) -> float:
         """Build the dual tables for states after `root`, with mu maximising the bound at `root`:
         one price for all nodes; with `refine`, prices refined node by node, and more tables at
         prices around them (states deeper in the search may be bounded best by another).
         Returns the dual bound at `root` itself (cost units, -inf if the cap leaves nothing to
-        relax); `keep` False builds no tables (only that value), `table_entries` sizes the cap."""
+        relax); `keep` False builds no tables (only that value), `table_entries` sizes the cap.
+        `evaluations` caps the tables the node-by-node climb solves (every price gives a valid
+        bound, so stopping early only loses tightness); `self.mu` is the price found."""
         model = self.model
         cap = max(1, int(round((table_entries / model.num_cells) ** (1.0 / self.m))))
         caps = np.minimum(model.aoi_max, cap)
@@ -151,12 +159,49 @@ class LowerBound:
         root_cell = np.array([model.cell_index(root.cell)])
         spare = np.asarray(root.battery, dtype=np.float64)
 
-        def value(mu: np.ndarray) -> float:
+        solved = [0]  # tables solved in the climb
+
+        def value(mu: np.ndarray, climbing: bool = True) -> float:
+            if climbing and evaluations is not None and solved[0] >= evaluations:
+                raise _OutOfEvaluations
+            solved[0] += climbing
             table = relaxed.solve(mu, root.slot, deadline, keep=False)[0]
             at_root = relaxed.lookup(table, root_cell, np.asarray(root.aoi)[None, :])
             return float(at_root[0]) - float(mu @ spare)
 
-        # The dual function is concave in mu: golden-section search on log2 of a common price ...
+        best, mu = self._common_price(lambda mu: value(mu, climbing=False))
+        step = DUAL_NODE_STEP_LOG2 if refine and self.m > 1 else 0.0
+        # ... then multiplicative coordinate ascent, one node's price at a time.
+        try:
+            while step >= DUAL_NODE_STEP_MIN_LOG2:
+                improved = False
+                for j in range(self.m):
+                    for factor in (2.0**step, 2.0**-step):
+                        trial = mu.copy()
+                        trial[j] *= factor
+                        f = value(trial)
+                        if f > best + 1e-9:
+                            best, mu, improved = f, trial, True
+                            break
+                if not improved:
+                    step /= 2
+        except _OutOfEvaluations:
+            pass
+        self.mu = mu
+        # the root's own cost above the cap is exact (uncapped_excess), as in dual_bound
+        at_root = best + float(relaxed.uncapped_excess(np.asarray(root.aoi)[None, :])[0])
+        if not keep:
+            return at_root
+        self.relaxed, self.first_slot = relaxed, root.slot
+        self.duals = [
+            (mu * f, relaxed.solve(mu * f, root.slot, deadline, keep=True))
+            for f in ((1.0,) + DUAL_SPREAD if refine else (1.0,))
+        ]
+        return at_root
+
+    def _common_price(self, value) -> tuple[float, np.ndarray]:
+        """(the dual at, the price) of the best common price: the dual function is concave in mu,
+        so a golden-section search on log2 mu."""
         lo, hi = DUAL_SEARCH_LOG2
         ratio = (math.sqrt(5.0) - 1.0) / 2.0
         ones = np.ones(self.m)
@@ -171,31 +216,7 @@ class LowerBound:
                 lo, a, fa = a, b, fb
                 b = lo + ratio * (hi - lo)
                 fb = value(2.0**b * ones)
-        best, mu = max((fa, 2.0**a * ones), (fb, 2.0**b * ones), key=lambda f: f[0])
-        # ... then multiplicative coordinate ascent, one node's price at a time.
-        step = DUAL_NODE_STEP_LOG2 if refine and self.m > 1 else 0.0
-        while step >= DUAL_NODE_STEP_MIN_LOG2:
-            improved = False
-            for j in range(self.m):
-                for factor in (2.0**step, 2.0**-step):
-                    trial = mu.copy()
-                    trial[j] *= factor
-                    f = value(trial)
-                    if f > best + 1e-9:
-                        best, mu, improved = f, trial, True
-                        break
-            if not improved:
-                step /= 2
-        # the root's own cost above the cap is exact (uncapped_excess), as in dual_bound
-        at_root = best + float(relaxed.uncapped_excess(np.asarray(root.aoi)[None, :])[0])
-        if not keep:
-            return at_root
-        self.relaxed, self.first_slot = relaxed, root.slot
-        self.duals = [
-            (mu * f, relaxed.solve(mu * f, root.slot, deadline, keep=True))
-            for f in ((1.0,) + DUAL_SPREAD if refine else (1.0,))
-        ]
-        return at_root
+        return max((fa, 2.0**a * ones), (fb, 2.0**b * ones), key=lambda f: f[0])
 
     def dual_bound(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
         """The dual relaxation's bound for each state, the best of its tables (float)."""
@@ -242,13 +263,20 @@ class _RelaxedProblem:
 
     def solve(self, mu: np.ndarray, first_slot: int, deadline: float | None, keep: bool) -> list[np.ndarray]:
         """Tables V_n[cell, capped AoI index] for n = first_slot..tau (only n = first_slot unless
-        `keep`), float32 kept below the truth."""
+        `keep`), float32 kept below the truth.
+
+        Computed in float32 (half the memory traffic of float64: about 1.5 times faster): every
+        term is >= 0 (ages, mu >= 0 times quanta, tails), and a slot rounds at most four times
+        (the price, adding it, the slot's cost, adding it), each by a factor >= 1 - 2^-24; so
+        after k slots a computed value is >= the true one times 1 - (4k + 1) 2^-24 (the tail
+        rounds once), and the stored table is shrunk by (4k + 8) 2^-24 and TABLE_MARGIN."""
         model = self.model
         cells = model.num_cells
-        value = np.full((cells + 1, len(self.slot_cost)), np.inf)  # row `cells`: out of reach
+        value = np.full((cells + 1, len(self.slot_cost)), np.inf, dtype=np.float32)  # row `cells`: none
         value[model.final_index] = 0.0
         tail = np.zeros(len(self.slot_cost))
-        price = np.where(self.allowed, mu[None, :] * model.transmit_quanta, np.inf)
+        price = np.where(self.allowed, mu[None, :] * model.transmit_quanta, np.inf).astype(np.float32)
+        slot_cost = self.slot_cost.astype(np.float32)
         tables = []
         for slot in range(model.tau, first_slot - 1, -1):
             _check(deadline)
@@ -261,14 +289,15 @@ class _RelaxedProblem:
                 sent = np.take(nearest, self.next_index[w], axis=1)
                 sent += price[:, w - 1, None]
                 np.minimum(best, sent, out=best)
-            best += self.slot_cost[None, :]
+            best += slot_cost[None, :]
             value[:cells] = best
             tail += np.minimum(self.ages + (model.tau - slot), self.caps[None, :]) @ self.weights
             if slot >= 2:
                 value[model.final_index] = tail
             if keep or slot == first_slot:
-                # values are >= 0, so this is below by the margin and 2^-20 of the value
-                tables.append((value[:cells] * (1.0 - 2.0**-20) - TABLE_MARGIN).astype(np.float32))
+                slots = model.tau - slot + 1
+                shrink = 1.0 - (4 * slots + 8) * 2.0**-24
+                tables.append((value[:cells].astype(np.float64) * shrink - TABLE_MARGIN).astype(np.float32))
         return tables[::-1]
 
     def index(self, cell: np.ndarray, aoi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -46,6 +46,10 @@ DEFAULT_STATE_BUDGET = 2_000_000
 # 100). Measured: paper-4-tau100 490.1 at 150k entries, 553.2 at 500k and at 2M (the cap no
 # longer binds there); paper-3-e32 735.1 at 600k, 794.2 at 2.5M (ages grow long where batteries bind).
 WIDE_TABLE_ENTRIES = 2_500_000
+# Tables the wide relaxation solves climbing node by node from its best common price, after the
+# 7 of that price's search. Measured on paper-3-e32 at 2.5M entries: 794.22 at the common price,
+# 800.69 after 5 more tables (the prices of a narrower table are no start: 630.66 there).
+WIDE_EVALUATIONS = 5
 # Relative margin taken off bounds computed in floating point (irrational weights).
 FLOAT_MARGIN = 1e-9
 
@@ -120,6 +124,7 @@ def certified_lower_bound(
     beam_width: int = DEFAULT_BEAM_WIDTH,
     wide_relaxation: bool = True,
     relaxations: bool = True,
+    wide_entries: int = WIDE_TABLE_ENTRIES,
 ) -> LowerBoundResult:
     """A certified lower bound on the least G from `state` (default s(1)): no schedule is better.
 
@@ -128,7 +133,8 @@ def certified_lower_bound(
     which stops after `state_budget` states expanded (None: no budget), when one slot would need
     more than EXACT_STATE_LIMIT states, or at `time_limit_s` (None: none), keeping the best bound
     of the slots it reached (module docstring). When it stopped, with `wide_relaxation`, the dual
-    relaxation at the root once more with WIDE_TABLE_ENTRIES (up to a minute at tau = 100).
+    relaxation at the root once more with `wide_entries` (a larger AoI cap): the best common
+    price, then WIDE_EVALUATIONS tables of the node-by-node climb.
     `relaxations` False keeps only the rank relaxation when `upper_bound` is given (no dual, no
     per-node tables: instant, and weak). Deterministic for a given budget when no time limit
     stops it. `value` is in units of G; when the search finishes, method is "exact" and `value`
@@ -219,7 +225,12 @@ def certified_lower_bound(
         try:  # the dual relaxation again with a larger AoI cap, at the root only
             if wide_relaxation:
                 wide = LowerBound(model, weights).add_dual(
-                    state, deadline, table_entries=WIDE_TABLE_ENTRIES, keep=False
+                    state,
+                    deadline,
+                    table_entries=wide_entries,
+                    refine=True,
+                    keep=False,
+                    evaluations=WIDE_EVALUATIONS,
                 )
         except _Expired:
             pass
@@ -255,6 +266,7 @@ def certify(
     *,
     time_limit_s: float | None = None,
     state_budget: int | None = DEFAULT_STATE_BUDGET,
+    wide_entries: int = WIDE_TABLE_ENTRIES,
 ) -> Certificate:
     """The certified lower bound and gap of a plan with G `sum_aoi` from s(1) (a schedule proven
     optimal is its own bound); the search prunes by `sum_aoi`, so it proves the plan optimal when
@@ -262,7 +274,11 @@ def certify(
     if proven_optimal:
         return Certificate(sum_aoi, sum_aoi, 0.0, True, "exact", 0.0)
     found = certified_lower_bound(
-        model, time_limit_s=time_limit_s, state_budget=state_budget, upper_bound=sum_aoi
+        model,
+        time_limit_s=time_limit_s,
+        state_budget=state_budget,
+        upper_bound=sum_aoi,
+        wide_entries=wide_entries,
     )
     value = min(found.value, sum_aoi)
     return Certificate(
