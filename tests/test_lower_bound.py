@@ -126,8 +126,10 @@ def test_per_node_relaxation_is_the_optimum_with_one_node():
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(small_scenarios(), st.integers(20, 400), st.integers(0, 4))
-def test_dual_climb_stopped_after_some_tables_is_sound_and_grows_with_them(scenario, entries, evaluations):
+@given(small_scenarios(), st.integers(20, 400), st.integers(0, 4), st.sampled_from([0.25, 0.5]))
+def test_dual_climb_stopped_after_some_tables_is_sound_and_grows_with_them(
+    scenario, entries, evaluations, step
+):
     """The root dual with its node-by-node climb cut after a few tables (as the wide relaxation
     runs): never above the optimum, and no weaker with more tables."""
     model = Model(scenario)
@@ -137,7 +139,7 @@ def test_dual_climb_stopped_after_some_tables_is_sound_and_grows_with_them(scena
 
     def dual(tables: int | None) -> float:
         found = LowerBound(model, weights).add_dual(
-            root, refine=True, table_entries=entries, keep=False, evaluations=tables
+            root, refine=True, table_entries=entries, keep=False, evaluations=tables, first_step_log2=step
         )
         return found * unit
 

@@ -87,7 +87,6 @@ class LowerBound:
         self._reach_slot = None
         self._reach = None
         self.duals = []  # (mu, tables) of the dual relaxation
-        self.mu: np.ndarray | None = None  # the price add_dual found (per node, cost units per quantum)
         self.extra: list = []  # more admissible bounds: callables like __call__ (cost units)
 
     # --- rank relaxation -------------------------------------------------------------------------
@@ -142,6 +141,7 @@ class LowerBound:
         table_entries: int = RELAXED_TABLE_ENTRIES,
         keep: bool = True,
         evaluations: int | None = None,
+        first_step_log2: float = DUAL_NODE_STEP_LOG2,
     ) -> float:
         """Build the dual tables for states after `root`, with mu maximising the bound at `root`:
         one price for all nodes; with `refine`, prices refined node by node, and more tables at
@@ -149,7 +149,7 @@ class LowerBound:
         Returns the dual bound at `root` itself (cost units, -inf if the cap leaves nothing to
         relax); `keep` False builds no tables (only that value), `table_entries` sizes the cap.
         `evaluations` caps the tables the node-by-node climb solves (every price gives a valid
-        bound, so stopping early only loses tightness); `self.mu` is the price found."""
+        bound, so stopping early only loses tightness), from factors 2^`first_step_log2`."""
         model = self.model
         cap = max(1, int(round((table_entries / model.num_cells) ** (1.0 / self.m))))
         caps = np.minimum(model.aoi_max, cap)
@@ -170,8 +170,8 @@ class LowerBound:
             return float(at_root[0]) - float(mu @ spare)
 
         best, mu = self._common_price(lambda mu: value(mu, climbing=False))
-        step = DUAL_NODE_STEP_LOG2 if refine and self.m > 1 else 0.0
-        # ... then multiplicative coordinate ascent, one node's price at a time.
+        step = first_step_log2 if refine and self.m > 1 else 0.0
+        # then multiplicative coordinate ascent, one node's price at a time
         try:
             while step >= DUAL_NODE_STEP_MIN_LOG2:
                 improved = False
@@ -187,7 +187,6 @@ class LowerBound:
                     step /= 2
         except _OutOfEvaluations:
             pass
-        self.mu = mu
         # the root's own cost above the cap is exact (uncapped_excess), as in dual_bound
         at_root = best + float(relaxed.uncapped_excess(np.asarray(root.aoi)[None, :])[0])
         if not keep:

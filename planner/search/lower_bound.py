@@ -47,9 +47,11 @@ DEFAULT_STATE_BUDGET = 2_000_000
 # longer binds there); paper-3-e32 735.1 at 600k, 794.2 at 2.5M (ages grow long where batteries bind).
 WIDE_TABLE_ENTRIES = 2_500_000
 # Tables the wide relaxation solves climbing node by node from its best common price, after the
-# 7 of that price's search. Measured on paper-3-e32 at 2.5M entries: 794.22 at the common price,
-# 800.69 after 5 more tables (the prices of a narrower table are no start: 630.66 there).
+# 7 of that price's search, from factors 2^(1/4). Measured on paper-3-e32 at 2.5M entries: 794.22
+# at the common price, 800.69 after 5 more tables from 2^(1/4), 795.20 from 2^(1/2); the prices
+# of a narrower table are no start (630.66 there).
 WIDE_EVALUATIONS = 5
+WIDE_FIRST_STEP_LOG2 = 0.25
 # Relative margin taken off bounds computed in floating point (irrational weights).
 FLOAT_MARGIN = 1e-9
 
@@ -231,6 +233,7 @@ def certified_lower_bound(
                     refine=True,
                     keep=False,
                     evaluations=WIDE_EVALUATIONS,
+                    first_step_log2=WIDE_FIRST_STEP_LOG2,
                 )
         except _Expired:
             pass
