@@ -206,14 +206,15 @@ def test_solve_beam_json_gives_a_certified_bound_and_gap_and_optimal_only_where_
     assert result["lower_bound_method"] == "exact"
 
 
-def test_solve_bound_states_must_be_a_positive_number():
+@pytest.mark.parametrize("option", ["--bound-states", "--bound-entries"])
+def test_solve_bound_budgets_must_be_positive_numbers(option):
     result = subprocess.run(
-        [sys.executable, "-m", "planner.cli", "solve", "paper-2", "--bound-states", "0"],
+        [sys.executable, "-m", "planner.cli", "solve", "paper-2", option, "0"],
         capture_output=True,
         text=True,
     )
     assert result.returncode == 2
-    assert "--bound-states: expected a positive whole number, got '0'" in result.stderr
+    assert f"{option}: expected a positive whole number, got '0'" in result.stderr
 
 
 def test_eval_reports_the_policy_mean_spread_and_episodes(capsys):

@@ -24,14 +24,19 @@ def no_update_g(model: Model) -> float:
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(small_scenarios(), st.sampled_from([0, 1, 5, 30, None]), st.booleans())
-def test_lower_bound_never_exceeds_the_exact_optimum(scenario, budget, pruned_by_poor_plan):
+@given(
+    small_scenarios(), st.sampled_from([0, 1, 5, 30, None]), st.booleans(), st.sampled_from([40, 2_500_000])
+)
+def test_lower_bound_never_exceeds_the_exact_optimum(scenario, budget, pruned_by_poor_plan, wide_entries):
     """Every source (relaxation at budget 0, a search stopped after a few states, the finished
-    search) is sound; a one-state beam and a poor incumbent leave the search real work to do."""
+    search, the wide dual with its cap binding or not) is sound; a one-state beam and a poor
+    incumbent leave the search real work to do."""
     model = Model(scenario)
     optimum = exhaustive_cost_to_go(model)(model.initial_state())
     upper = no_update_g(model) if pruned_by_poor_plan else None
-    found = certified_lower_bound(model, state_budget=budget, upper_bound=upper, beam_width=1)
+    found = certified_lower_bound(
+        model, state_budget=budget, upper_bound=upper, beam_width=1, wide_entries=wide_entries
+    )
     assert found.value <= optimum + 1e-9
     assert found.method in ("exact", "search", "relaxation")
     if found.method == "exact":
