@@ -115,12 +115,21 @@ def certified_row(
 
 
 def table_g(path: Path) -> dict[str, dict[str, float]]:
-    """scenario -> {column: G} from a markdown table whose rows start `| paper-... | G | method |`
-    (the README's per-instance table of auto's plans): the G of a schedule found."""
+    """scenario -> {column: G} from the markdown tables of `path` whose second column's header
+    ends in "G" and whose rows start `| paper-... | G | method |` (the README's per-instance table
+    of auto's plans): the G of a schedule found. The G must be of schedules that exist: the bound
+    search prunes by it, and calls it optimal when nothing beats it."""
     known: dict[str, dict[str, float]] = {}
+    header: list[str] = []
     for line in path.read_text(encoding="utf-8").splitlines():
+        if not line.strip().startswith("|"):
+            header = []
+            continue
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) < 3 or cells[0] not in PRESETS:
+        if not header:
+            header = cells
+            continue
+        if len(cells) < 3 or cells[0] not in PRESETS or header[1].split()[-1:] != ["G"]:
             continue
         try:
             g = float(cells[1].split()[0])
