@@ -10,7 +10,7 @@ from test_solver import exhaustive_cost_to_go, reachable_states, small_scenarios
 
 from planner.policies.base import run_episode
 from planner.policies.baselines import DistancePolicy
-from planner.search.bounds import cost_units
+from planner.search.bounds import LowerBound, cost_units
 from planner.search.lower_bound import certified_lower_bound, certify, gap, meets
 from planner.search.lower_bound_nodes import NodeBound
 from planner.search.solver import solve_beam, solve_exact
@@ -24,14 +24,19 @@ def no_update_g(model: Model) -> float:
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(small_scenarios(), st.sampled_from([0, 1, 5, 30, None]), st.booleans())
-def test_lower_bound_never_exceeds_the_exact_optimum(scenario, budget, pruned_by_poor_plan):
+@given(
+    small_scenarios(), st.sampled_from([0, 1, 5, 30, None]), st.booleans(), st.sampled_from([40, 2_500_000])
+)
+def test_lower_bound_never_exceeds_the_exact_optimum(scenario, budget, pruned_by_poor_plan, wide_entries):
     """Every source (relaxation at budget 0, a search stopped after a few states, the finished
-    search) is sound; a one-state beam and a poor incumbent leave the search real work to do."""
+    search, the wide dual with its cap binding or not) is sound; a one-state beam and a poor
+    incumbent leave the search real work to do."""
     model = Model(scenario)
     optimum = exhaustive_cost_to_go(model)(model.initial_state())
     upper = no_update_g(model) if pruned_by_poor_plan else None
-    found = certified_lower_bound(model, state_budget=budget, upper_bound=upper, beam_width=1)
+    found = certified_lower_bound(
+        model, state_budget=budget, upper_bound=upper, beam_width=1, wide_entries=wide_entries
+    )
     assert found.value <= optimum + 1e-9
     assert found.method in ("exact", "search", "relaxation")
     if found.method == "exact":
@@ -123,3 +128,25 @@ def test_per_node_relaxation_is_the_optimum_with_one_node():
     root = model.initial_state()
     at = nodes(1, np.array([model.cell_index(root.cell)]), np.array([root.aoi]), np.array([root.battery]))
     assert at[0] * unit == solve_exact(model).sum_aoi == 18
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios(), st.integers(20, 400), st.integers(0, 4), st.sampled_from([0.25, 0.5]))
+def test_dual_climb_stopped_after_some_tables_is_sound_and_grows_with_them(
+    scenario, entries, evaluations, step
+):
+    """The root dual with its node-by-node climb cut after a few tables (as the wide relaxation
+    runs): never above the optimum, and no weaker with more tables."""
+    model = Model(scenario)
+    optimum = exhaustive_cost_to_go(model)(model.initial_state())
+    weights, unit, _ = cost_units(model)
+    root = model.initial_state()
+
+    def dual(tables: int | None) -> float:
+        found = LowerBound(model, weights).add_dual(
+            root, refine=True, table_entries=entries, keep=False, evaluations=tables, first_step_log2=step
+        )
+        return found * unit
+
+    fewer, more, unlimited = dual(evaluations), dual(evaluations + 2), dual(None)
+    assert fewer <= more <= unlimited <= optimum + 1e-6 * max(1.0, optimum)
