@@ -148,6 +148,7 @@ def test_leaving_the_uploaded_fence_switches_to_the_configured_mode(sitl, mode):
         assert "Polygon fence breached" in link.telemetry().statustext
 
 
+@pytest.mark.slow
 def test_the_planner_flies_through_a_link_drop_shorter_than_the_gcs_failsafe_and_resumes_its_slot():
     # FS_GCS_TIMEOUT 100 simulated s: 5 wall s at 20x; the link is down for 2 wall s (40 simulated s)
     proc, url = start_sitl(

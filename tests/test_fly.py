@@ -69,6 +69,7 @@ def fly(*args: str, timeout: float = 180, speedup: str = SPEEDUP) -> subprocess.
     )
 
 
+@pytest.mark.slow
 def test_the_main_job_flies_the_auto_plan_on_the_embedded_vehicle():
     """`planner fly --twin` as the README runs it: no policy named, auto (the optimum, 82)."""
     result = subprocess.run(
@@ -98,6 +99,7 @@ def udp_sitl():
     stop(proc)
 
 
+@pytest.mark.slow
 def test_guided_flight_over_udp_flies_the_optimum_and_g_is_82(udp_sitl):
     port = udp_sitl.rsplit(":", 1)[1]
     result = fly("--connect", f"udpout:127.0.0.1:{port}", "--json")
@@ -111,6 +113,7 @@ def test_guided_flight_over_udp_flies_the_optimum_and_g_is_82(udp_sitl):
     assert "slot  16/16" in result.stderr
 
 
+@pytest.mark.slow
 def test_guided_flight_over_tcp_flies_the_optimum():
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -125,6 +128,7 @@ def test_guided_flight_over_tcp_flies_the_optimum():
     assert (summary["sum_aoi"], summary["route"]) == (82, OPTIMAL_ROUTE)
 
 
+@pytest.mark.slow
 def test_mission_mode_uploads_flies_in_auto_and_g_is_82(udp_sitl):
     port = udp_sitl.rsplit(":", 1)[1]
     result = fly("--connect", f"udpout:127.0.0.1:{port}", "--mode", "mission", "--json")
@@ -138,6 +142,7 @@ def test_mission_mode_uploads_flies_in_auto_and_g_is_82(udp_sitl):
 LOSSY_SPEEDUP = "30"  # a lost packet costs wall time, which the vehicle's clock multiplies
 
 
+@pytest.mark.slow
 def test_flight_through_a_relay_losing_20_percent_each_way_completes_with_the_same_g():
     proc, url = start_sitl("udp:127.0.0.1:0", speedup=LOSSY_SPEEDUP)
     try:
@@ -151,6 +156,7 @@ def test_flight_through_a_relay_losing_20_percent_each_way_completes_with_the_sa
     assert dropped["up"] > 0 and dropped["down"] > 0
 
 
+@pytest.mark.slow
 def test_mission_upload_through_a_lossy_relay_completes():
     proc, url = start_sitl("udp:127.0.0.1:0", speedup=LOSSY_SPEEDUP)
     try:
@@ -182,6 +188,7 @@ def test_no_vehicle_at_the_endpoint_is_a_clear_error_within_the_timeout():
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_a_vehicle_that_refuses_to_arm_shows_its_reason():
     proc, url = start_sitl("udp:127.0.0.1:0", "--prearm-failure", "Battery below minimum")
     try:
@@ -195,6 +202,7 @@ def test_a_vehicle_that_refuses_to_arm_shows_its_reason():
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_a_vehicle_without_the_schedule_command_still_flies_and_the_twin_schedules():
     proc, url = start_sitl("udp:127.0.0.1:0", "--no-schedule")
     try:
@@ -214,6 +222,7 @@ def test_without_twin_the_planner_says_why_and_exits_2():
     assert "comes only from the twin for now" in result.stderr
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_a_flight_lands_the_vehicle():
     with EmbeddedVehicle("udp:127.0.0.1:0", speedup=20) as vehicle:
         proc = subprocess.Popen(
@@ -250,6 +259,7 @@ def test_ctrl_c_during_a_flight_lands_the_vehicle():
         assert vehicle.snapshot().mode == "LAND"
 
 
+@pytest.mark.slow
 def test_a_recorded_flight_holds_the_twins_aoi_and_battery_every_schedule_and_ends_at_l_f(udp_sitl, tmp_path):
     from test_recorder import events, rows, scalars, verify
 
@@ -286,6 +296,7 @@ def test_a_recorded_flight_holds_the_twins_aoi_and_battery_every_schedule_and_en
     assert (east_m**2 + north_m**2) ** 0.5 <= 2.5  # within the arrival radius (2 m) and a step
 
 
+@pytest.mark.slow
 @settings(
     max_examples=8,
     deadline=None,
@@ -310,6 +321,7 @@ def test_fly_exits_0_on_any_valid_scenario_with_the_default_auto_policy(scenario
     assert result.stderr.index("-- Plan: G =") < result.stderr.index("-- Embedded vehicle")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["examples/field-15x15.yaml", "examples/field-30x30.yaml"])
 def test_fly_exits_0_on_the_issue_fields(name):
     result = subprocess.run(

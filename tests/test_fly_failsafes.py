@@ -21,6 +21,7 @@ from test_recorder import events, scalars
 from mission.relay import LossyRelay
 from twin.vehicle import MODE_NUMBERS
 
+pytestmark = pytest.mark.slow  # every test here flies between processes
 SPEEDUP = "20"
 
 

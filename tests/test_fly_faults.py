@@ -73,6 +73,7 @@ def ground_distance_m(a, b) -> float:
     return math.hypot(a_e - b_e, a_n - b_n)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode, text", [("LOITER", None), ("STABILIZE", None), ("RTL", "Battery Failsafe")])
 def test_a_pilot_takeover_stops_the_planner_which_never_switches_back(mode, text, tmp_path):
     extra = ["--fault", f"mode:{mode}@{FAULT_AT_S:g}"] + (["--fault-text", text] if text else [])
@@ -102,6 +103,7 @@ def test_a_pilot_takeover_stops_the_planner_which_never_switches_back(mode, text
     assert any(f"flight stopped: slot {slot}: the vehicle switched to {mode}" in e for _, e in events(rrd))
 
 
+@pytest.mark.slow
 def test_a_takeover_during_a_mission_mode_flight_leaves_the_vehicle_to_the_pilot():
     with vehicle_with(f"mode:LOITER@{FAULT_AT_S:g}") as vehicle:
         result = fly(vehicle.url, "--mode", "mission")
@@ -111,6 +113,7 @@ def test_a_takeover_during_a_mission_mode_flight_leaves_the_vehicle_to_the_pilot
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "spec, says",
     [
@@ -140,6 +143,7 @@ def test_bad_telemetry_in_flight_holds_then_lands_without_flying_on_it(spec, say
     assert ground_distance_m(end.position, at_fault) < CELL_M
 
 
+@pytest.mark.slow
 def test_a_reboot_in_flight_is_reported_and_the_planner_commands_nothing_more():
     proc, url = start_sitl("udp:127.0.0.1:0", "--fault", f"reboot@{FAULT_AT_S:g}")
     try:
@@ -157,6 +161,7 @@ def test_a_reboot_in_flight_is_reported_and_the_planner_commands_nothing_more():
     assert not after.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec, now", [("mission-clear", "no mission"), ("mission-replace", "2 items")])
 def test_a_mission_changed_by_another_ground_station_stops_the_planner(spec, now):
     with vehicle_with(f"{spec}@{FAULT_AT_S:g}") as vehicle:
@@ -171,6 +176,7 @@ def test_a_mission_changed_by_another_ground_station_stops_the_planner(spec, now
     assert end.mission_count == (1 if spec == "mission-clear" else 3)
 
 
+@pytest.mark.slow
 def test_a_radio_drop_is_waited_out_and_the_flight_goes_on_to_the_optimum():
     with vehicle_with(f"link-drop:4@{FAULT_AT_S:g}") as vehicle:
         result = fly(vehicle.url, "--json")

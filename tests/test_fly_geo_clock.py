@@ -55,6 +55,7 @@ def geo_tiny(tmp_path, distance_m=300.0, bearing_deg=60.0, heading_deg=30.0):
     return {**TINY, "geo": {"origin": [float(lat), float(lon)], "heading_deg": heading_deg}}
 
 
+@pytest.mark.slow
 def test_a_geo_flight_ferries_to_its_start_cell_and_reports_the_route_on_the_map(tmp_path):
     data = geo_tiny(tmp_path)
     result = fly(write(tmp_path, data), "--speedup", "100", "--slot-seconds", str(SLOT_S), "--json")
@@ -107,6 +108,7 @@ def slot_times(path, entity="aoi_s/node_1"):
     return out
 
 
+@pytest.mark.slow
 def test_with_slot_seconds_idle_and_move_slots_last_the_same_mission_time(tmp_path):
     rrd = tmp_path / "clock.rrd"
     # speed-up 20: the embedded vehicle's 50 Hz wall cap samples positions every 0.4 s of vehicle time

@@ -1,9 +1,10 @@
 """MAVProxy (from PyPI), a second independent ground station, on `planner sitl` after the planner flew.
 
 MAVProxy runs as a user would run it, in its own process, driven through its command line on
-stdin: it connects, downloads every parameter (after its MAVLink FTP attempt times out, since the
-embedded vehicle serves no FTP), reads the planner's mission back and the fence, and never reports
-a fence breach. Every wait is bounded.
+stdin: it connects, downloads every parameter with PARAM_REQUEST_LIST (its `param_ftp` setting off:
+the embedded vehicle serves no MAVLink FTP, and MAVProxy's FTP attempt would only wait 12 s for its
+own timeout; tests/test_vehicle_params.py checks an FTP request is ignored), reads the planner's
+mission back and the fence, and never reports a fence breach. Every wait is bounded.
 """
 
 from __future__ import annotations
@@ -24,8 +25,9 @@ from mission.wpl import read_wpl
 from twin.vehicle.params import PARAMS
 
 pytest.importorskip("MAVProxy")
+pytestmark = pytest.mark.slow  # a flight between processes, then MAVProxy
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
-WAIT_S = 60.0  # MAVProxy first tries MAVLink FTP for the parameters, and waits for it to time out
+WAIT_S = 60.0  # the bound on every wait: MAVProxy starts slowly on a loaded machine
 
 
 class MavProxy:
@@ -33,7 +35,8 @@ class MavProxy:
 
     def __init__(self, master: str, state_dir: Path):
         self.proc = subprocess.Popen(
-            [sys.executable, MAVPROXY, "--master", master, "--nowait", "--state-basedir", str(state_dir)],
+            [sys.executable, MAVPROXY, "--master", master, "--nowait", "--state-basedir", str(state_dir)]
+            + ["--cmd", "set param_ftp 0"],  # before its main loop starts: no FTP try, no 12 s wait
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,

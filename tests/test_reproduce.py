@@ -26,6 +26,7 @@ def rows_of(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_every_figure_is_a_png_a_csv_and_a_table(quick):
     out, seconds = quick
     assert set(seconds) == set(FIGURES)
@@ -39,6 +40,7 @@ def test_every_figure_is_a_png_a_csv_and_a_table(quick):
     assert all(f"({name}.png)" in index for name in FIGURES)
 
 
+@pytest.mark.slow
 def test_fig3_curves_end_at_the_exact_optimum_the_sweep_stored(quick):
     out, _ = quick
     stored = {r["scenario"]: r for r in read_results(out / "sweeps" / "fig3-quick")}
@@ -51,6 +53,7 @@ def test_fig3_curves_end_at_the_exact_optimum_the_sweep_stored(quick):
     assert "| paper-1-y5 | 14 |" in (out / "fig3.md").read_text()
 
 
+@pytest.mark.slow
 def test_fig4_route_is_the_stored_policy_flown_in_the_twin(quick):
     out, _ = quick
     (row,) = read_results(out / "sweeps" / "fig4-quick")
@@ -67,6 +70,7 @@ def test_fig4_route_is_the_stored_policy_flown_in_the_twin(quick):
         assert "The route schedules no update." in text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name, axis, values",
     [("fig5a", "e_max", ["1", "1024"]), ("fig5b", "tau", ["10", "20"]), ("fig5c", "k", ["0", "4"])],
@@ -87,6 +91,7 @@ def test_fig5_tables_hold_the_sweep_g_of_every_policy(quick, name, axis, values)
         assert float(r["lower bound"]) <= best + 0.005
 
 
+@pytest.mark.slow
 def test_fig5b_exact_bound_is_the_known_optimum(quick):
     out, _ = quick
     table = {r["scenario"]: r for r in rows_of(out / "fig5b.csv")}
@@ -97,6 +102,7 @@ def test_fig5b_exact_bound_is_the_known_optimum(quick):
     assert table["paper-4-tau10"]["best known gap to lower bound"] == "+0.0%"
 
 
+@pytest.mark.slow
 def test_a_second_run_resumes_the_stored_sweeps(quick):
     out, _ = quick
     before = read_results(out / "sweeps" / "fig5b-quick")

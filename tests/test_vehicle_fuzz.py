@@ -21,6 +21,7 @@ import sys
 import time
 from collections import Counter
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -270,6 +271,7 @@ def reset_for_a_flight(ground: Ground, params: dict[str, float]) -> None:
     assert read_params(ground) == params
 
 
+@pytest.mark.slow
 def test_random_well_formed_messages_are_all_answered_and_a_normal_flight_follows(tmp_path):
     log_path = tmp_path / "sitl.log"
     proc, url = start_sitl(log_path)

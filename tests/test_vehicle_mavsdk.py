@@ -152,6 +152,7 @@ def test_mavsdk_on_planner_sitl_fetches_every_parameter_sets_one_and_reads_it_ba
         stop(proc)
 
 
+@pytest.mark.slow
 def test_mavsdk_downloads_the_fence_the_planner_uploaded_before_arming():
     proc, url = start_sitl("tcp:127.0.0.1:0", speedup="100")
     station = None

@@ -164,6 +164,16 @@ def test_autopilot_version_declares_fence_and_c_cast_parameters_but_not_rally_or
     assert not capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
 
 
+def test_a_mavlink_ftp_request_goes_unanswered_and_the_parameter_protocol_still_serves(vehicle):
+    # MAVProxy asks for @PARAM/param.pck over FTP first and falls back to PARAM_REQUEST_LIST on silence
+    ground = Ground(vehicle.url)
+    path = b"@PARAM/param.pck"
+    open_file_ro = bytes([0, 0, 0, 4, len(path), 0, 0, 0]) + bytes(4) + path  # seq, session, OpenFileRO
+    ground.mav.file_transfer_protocol_send(0, 1, AUTOPILOT, list(open_file_ro.ljust(251, b"\0")))
+    assert ground.recv("FILE_TRANSFER_PROTOCOL", timeout_s=0.5) is None
+    assert list(fetch_params(GroundChannel(ground), 1, AUTOPILOT)) == [spec.name for spec in PARAMS]
+
+
 def test_params_argument_sets_parameters_and_refuses_unknown_names_and_negative_wind():
     with EmbeddedVehicle("udp:127.0.0.1:0", params={"SIM_WIND_SPD": 6.0, "FS_GCS_ENABLE": 1}) as vehicle:
         assert vehicle.wind.speed_m_s == 6.0
