@@ -323,6 +323,7 @@ BAD_SPECS = [
     ),
     (with_changes(episodes={"random": 0}), "episodes.random", "an integer >= 1"),
     (with_changes(bound="tight"), "bound", "one of auto, exact, beam, none"),
+    (with_changes(train__relaxations="no"), "train.relaxations", "true or false"),
 ]
 
 
@@ -415,6 +416,29 @@ def test_the_spec_hash_follows_scenario_content_not_names(tmp_path):
     assert by_file.scenarios[0].name == "copy"
     assert spec_hash(by_file) == spec_hash(by_name)
     assert spec_hash(spec_from_dict({**BASE, "scenarios": ["paper-2"], "seeds": [0]})) != spec_hash(by_name)
+
+
+def test_relaxations_off_reaches_every_trial_and_its_training_and_on_keeps_the_stored_keys(monkeypatch):
+    default, on = spec_from_dict(BASE), spec_from_dict(with_changes(train__relaxations=True))
+    off = spec_from_dict(with_changes(train__relaxations=False))
+    assert spec_hash(on) == spec_hash(default) != spec_hash(off)  # sweeps stored before still resume
+    assert [t.key for t in expand_trials(on)] == [t.key for t in expand_trials(default)]
+    trials = expand_trials(off)
+    assert {t.relaxations for t in trials} == {False}
+    assert not {t.key for t in trials} & {t.key for t in expand_trials(default)}
+    import planner.learning.train
+    from planner.experiments.sweep.jobs import _run_job
+
+    calls = []
+
+    def no_training(*args, **kwargs):
+        calls.append(kwargs)
+        raise RuntimeError("not trained here")
+
+    monkeypatch.setattr(planner.learning.train, "train", no_training)
+    trial = dataclasses.replace(trials[0], bound=(14.0, False, "beam"))
+    assert _run_job(trial)["status"] == "failed"
+    assert [c["relaxations"] for c in calls] == [False]
 
 
 def test_the_example_spec_is_valid():

@@ -32,7 +32,8 @@ DEFAULT_OUT = Path("reproduce")
 # paper-4-tau100: 655 at 250k steps, 634 at 970k).
 FIG5_STEPS_PER_SLOT = 3_000
 # States the lower-bound search of each Fig. 5 instance expands (certified_lower_bound); the quick
-# run takes only the rank relaxation and a short search (the others cost minutes there).
+# run takes only the rank relaxation and a short search (the others cost minutes there), and so do
+# its trials' own certified bounds (`relaxations: false`).
 FIG5_BOUND_STATES = 2_000_000
 FIG5_BOUND_STATES_QUICK = 5_000
 RANDOM_EPISODES = 1_000
@@ -96,8 +97,8 @@ def _family(name: str, family: str, quick_members: list[str]) -> Callable[[bool]
 
 def _train(quick: bool, steps_per_slot: int | None) -> dict:
     """The default preset; its own length (stopping at a proven optimum) unless told otherwise."""
-    if quick:
-        return {"preset": "default", "steps": QUICK["steps"]}
+    if quick:  # the trials' certified lower bounds from the rank relaxation: the dual tables cost minutes
+        return {"preset": "default", "steps": QUICK["steps"], "relaxations": False}
     if steps_per_slot is None:
         return {"preset": "default"}
     return {"preset": "default", "steps_per_slot": steps_per_slot}

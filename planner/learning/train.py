@@ -92,16 +92,21 @@ def best_known_bound(
     return solution.sum_aoi, solution.optimal
 
 
-def certified_bound(model: Model, bound: tuple[float | None, bool]) -> float | None:
+def certified_bound(model: Model, bound: tuple[float | None, bool], relaxations: bool = True) -> float | None:
     """A certified lower bound on G: the best known G itself where proven optimal, else
-    `certified_lower_bound` pruned by it, with a budget of LOWER_BOUND_STATES states."""
+    `certified_lower_bound` pruned by it, with a budget of LOWER_BOUND_STATES states; `relaxations`
+    False: the rank relaxation only (instant, weak; the dual tables cost minutes at tau = 100)."""
     g, optimal = bound
     if g is None or optimal:
         return g
     from planner.search.lower_bound import certified_lower_bound
 
     found = certified_lower_bound(
-        model, upper_bound=g, state_budget=LOWER_BOUND_STATES, wide_relaxation=False
+        model,
+        upper_bound=g,
+        state_budget=LOWER_BOUND_STATES,
+        wide_relaxation=False,
+        relaxations=relaxations,
     )
     return found.value
 
@@ -143,11 +148,12 @@ class _Run:
         seed: int,
         out_dir: Path,
         bound: tuple[float | None, bool],
+        relaxations: bool = True,
     ):
         self.model, self.config, self.preset, self.seed = model, config, preset, seed
         self.out_dir = out_dir
         self.bound, self.bound_optimal = bound
-        self.lower_bound = certified_bound(model, bound)
+        self.lower_bound = certified_bound(model, bound, relaxations)
         self.learner = Learner(model, config, seed)
         self.env_steps = 0
         self.train_seconds = 0.0
@@ -273,6 +279,7 @@ def train(
     bound: tuple[float | None, bool] | None = None,
     rrd: str | Path | None = None,
     spawn: bool = False,
+    relaxations: bool = True,
 ) -> TrainResult:
     """Train a DQN on `scenario` for `steps` environment steps in all (default: the preset's).
 
@@ -280,6 +287,7 @@ def train(
     computed with the solver when None. With `resume`, the run in `out_dir` goes on from its last
     resumable checkpoint, with the hyperparameters it was started with. `rrd` (or `spawn`) records
     the loss, the greedy G and epsilon of every evaluation on a rerun `step` timeline.
+    `relaxations` False: the certified lower bound of the run from the rank relaxation only.
     """
     scenario = load_scenario(scenario)
     model = Model(scenario)
@@ -291,7 +299,7 @@ def train(
     else:
         config = resolve_config(preset, scenario, steps, config)
     torch.set_num_threads(config.torch_threads)
-    run = _Run(model, config, preset, seed, out, bound or best_known_bound(model))
+    run = _Run(model, config, preset, seed, out, bound or best_known_bound(model), relaxations)
     if resume:
         run.restore()
     out.mkdir(parents=True, exist_ok=True)

@@ -16,6 +16,9 @@ train:                      # required with policy dqn, refused without it
                             # neither: the preset's own
   grid:                     # optional: the cartesian product of DQNConfig fields, each a list
     learning_rate: [1.0e-3, 3.0e-3]
+  relaxations: true         # optional: false gives each run's certified lower bound (where the
+                            # bound is not proven optimal) from the rank relaxation only: instant
+                            # and weak, where the dual tables cost minutes at tau = 100
 ```
 
 Every field is checked before anything runs; a bad one raises `SpecError` naming the field

@@ -127,6 +127,7 @@ def _run_trial(trial: Trial) -> dict:
                 progress=False,
                 config=config,
                 bound=(bound_sum_aoi, bound_optimal),
+                relaxations=trial.relaxations,
             )
             if run.interrupted:  # Ctrl-C reached the worker: a partial run is no result
                 return {"status": "interrupted"}

@@ -33,7 +33,7 @@ KEY_LENGTH = 12
 
 _TOP_KEYS = ("name", "scenarios", "seeds", "policies", "episodes", "bound", "train")
 _REQUIRED = ("scenarios", "seeds", "policies")
-_TRAIN_KEYS = ("preset", "steps", "steps_per_slot", "grid")
+_TRAIN_KEYS = ("preset", "steps", "steps_per_slot", "grid", "relaxations")
 # Grid values outside these ranges would fail (or learn nothing) inside a trial, after the start.
 _UNIT_INTERVAL_FIELDS = {"gamma", "epsilon_start", "epsilon_end", "exploration_fraction", "target_tau"}
 _NON_NEGATIVE_FIELDS = {"learning_starts", "max_grad_norm"}
@@ -69,6 +69,7 @@ class SweepSpec:
     steps_per_slot: int | None  # env steps per run, per slot of tau
     grid: tuple[tuple[str, tuple], ...]  # (DQNConfig field, values), in spec order
     source: str = "<spec>"
+    relaxations: bool = True  # False: each trial's certified lower bound from the rank relaxation only
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,7 @@ class Trial:
     bound_mode: str
     bound: tuple[float | None, bool, str | None] | None = None  # (G, proven, method), phase 1
     solver_sum_aoi: dict[str, float] = field(default_factory=dict)  # exact/beam G, phase 1
+    relaxations: bool = True  # False: the run's certified lower bound from the rank relaxation only
 
 
 @dataclass(frozen=True)
@@ -184,9 +186,9 @@ def spec_from_dict(data: dict, source: str = "<spec>", base_dir: Path | None = N
     bound = data.get("bound", "auto")
     if bound not in BOUND_MODES:
         raise check.fail("bound", f"one of {', '.join(BOUND_MODES)}", bound)
-    presets, steps, steps_per_slot, grid = (), None, None, ()
+    presets, steps, steps_per_slot, grid, relaxations = (), None, None, (), True
     if "train" in data:
-        presets, steps, steps_per_slot, grid = _train(check, data["train"])
+        presets, steps, steps_per_slot, grid, relaxations = _train(check, data["train"])
     return SweepSpec(
         name=name,
         scenarios=scenarios,
@@ -199,6 +201,7 @@ def spec_from_dict(data: dict, source: str = "<spec>", base_dir: Path | None = N
         steps_per_slot=steps_per_slot,
         grid=grid,
         source=source,
+        relaxations=relaxations,
     )
 
 
@@ -254,7 +257,7 @@ def _episodes(check: _Checker, value: Any, policies: tuple[str, ...]) -> dict[st
     return episodes
 
 
-def _train(check: _Checker, value: Any) -> tuple[tuple[str, ...], int | None, int | None, tuple]:
+def _train(check: _Checker, value: Any) -> tuple[tuple[str, ...], int | None, int | None, tuple, bool]:
     from planner.learning.presets import TRAINING_PRESETS
 
     check.keys(value, _TRAIN_KEYS, "train")
@@ -270,7 +273,10 @@ def _train(check: _Checker, value: Any) -> tuple[tuple[str, ...], int | None, in
     if steps_per_slot is not None:
         check.integer(steps_per_slot, "train.steps_per_slot", minimum=1)
     grid = _grid(check, value.get("grid", {}), steps is not None or steps_per_slot is not None)
-    return presets, steps, steps_per_slot, grid
+    relaxations = value.get("relaxations", True)
+    if not isinstance(relaxations, bool):
+        raise check.fail("train.relaxations", "true or false", relaxations)
+    return presets, steps, steps_per_slot, grid, relaxations
 
 
 def _grid(check: _Checker, value: Any, steps_given: bool) -> tuple[tuple[str, tuple], ...]:
@@ -357,6 +363,8 @@ def _resolved(spec: SweepSpec) -> dict:
             "steps": spec.steps,
             "steps_per_slot": spec.steps_per_slot,
             "grid": [[name, list(values)] for name, values in spec.grid],
+            # only where off: the hashes of the sweeps stored before this field stay valid
+            **({} if spec.relaxations else {"relaxations": False}),
         },
     }
 
@@ -388,6 +396,7 @@ def expand_trials(spec: SweepSpec) -> list[Trial]:
                         "policies": list(spec.policies),
                         "episodes": spec.episodes,
                         "bound": spec.bound,
+                        **({} if spec.relaxations else {"relaxations": False}),
                     }
                     key = hashlib.sha256(_canonical(content).encode()).hexdigest()[:KEY_LENGTH]
                     trials.append(
@@ -403,6 +412,7 @@ def expand_trials(spec: SweepSpec) -> list[Trial]:
                             policies=spec.policies,
                             episodes=spec.episodes,
                             bound_mode=spec.bound,
+                            relaxations=spec.relaxations,
                         )
                     )
     return trials
