@@ -123,3 +123,32 @@ def test_a_fence_item_read_as_legacy_mission_item_has_ardupilots_float32_degrees
     assert answer is not None and answer.mission_type == FENCE and answer.seq == stored.seq
     # the same float32 product the mission's legacy answer gives, not the double one
     assert answer.x == legacy(stored.x) and answer.y == legacy(stored.y)
+
+
+@pytest.mark.parametrize("lat_deg", [float("inf"), float("nan"), 91.0])
+def test_a_float_fence_item_with_no_latitude_is_refused_not_a_crash(link, lat_deg):
+    target = (link.target_system, link.target_component)
+    with link.inbox(("MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK")) as box:
+        link.send(mavlink.MAVLink_mission_count_message(*target, 1, FENCE))
+        assert box.get(3.0) is not None  # the request for item 0
+        vertex = mavlink.MAVLink_mission_item_message(
+            *target,
+            0,
+            0,
+            mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+            0,
+            1,
+            1.0,
+            0,
+            0,
+            0,
+            lat_deg,
+            149.0,
+            0,
+            FENCE,
+        )
+        link.send(vertex)
+        answer = box.get(3.0)
+    assert answer is not None and answer.get_type() == "MISSION_ACK"
+    assert answer.type == mavlink.MAV_MISSION_INVALID_PARAM5_X
+    assert download_mission(link, *target, mission_type=FENCE) == []  # and it still answers

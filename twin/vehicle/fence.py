@@ -39,7 +39,7 @@ from twin.vehicle.conventions import (
     RTL,
 )
 from twin.vehicle.failsafe import FailsafeMixin
-from twin.vehicle.items import MissionItem
+from twin.vehicle.items import MissionItem, mission_item_from_float
 from twin.vehicle.state import _Upload
 
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
@@ -166,8 +166,13 @@ class FenceMixin(FailsafeMixin):
         if src != upload.src:
             self._fence_ack(src, mavlink.MAV_MISSION_DENIED)
             return
-        if msg.get_type() == "MISSION_ITEM":  # degrees as float
-            x, y = round(msg.x * 1e7), round(msg.y * 1e7)
+        if msg.get_type() == "MISSION_ITEM":  # degrees as float, converted as the mission's are
+            result, converted = mission_item_from_float(msg)
+            if converted is None:  # NaN, infinity or out of range: refused, never a crash
+                self._fence_upload = None
+                self._fence_ack(src, result)
+                return
+            x, y = converted.x, converted.y
         else:
             x, y = msg.x, msg.y
         if msg.command not in FENCE_COMMANDS or abs(x) > LAT_E7_MAX or abs(y) > LON_E7_MAX:
