@@ -168,7 +168,8 @@ def plan_auto(model: Model, plan_seconds: float | None, log):
 
 
 def make_cli_policy(name: str, model: Model, plan_seconds: float | None = None, log=None, **kwargs):
-    """A policy from its CLI name: auto, distance, random, exact, beam, dqn (the shipped model), dqn:PATH."""
+    """A policy from its CLI name: auto, distance, random, exact, beam, dqn (the shipped model), dqn:PATH,
+    general (the shipped general model), general:PATH."""
     if name == "auto":
         from planner.search.auto import DEFAULT_PLAN_SECONDS
 
@@ -177,6 +178,10 @@ def make_cli_policy(name: str, model: Model, plan_seconds: float | None = None, 
         from planner.learning.dqn import make_dqn_policy
 
         return make_dqn_policy(name, model.scenario)
+    if name == "general" or name.startswith("general:"):
+        from planner.learning.general import make_general_policy
+
+        return make_general_policy(name)
     from planner.policies.baselines import make_policy
 
     try:

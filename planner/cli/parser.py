@@ -57,7 +57,9 @@ def _add_plan_seconds(p: argparse.ArgumentParser) -> None:
 
 POLICY_HELP = (
     "auto (the default: the best plan found within --plan-seconds), distance, random, exact, beam, "
-    "dqn (the model shipped for the scenario) or dqn:PATH (a checkpoint of `planner train`)"
+    "dqn (the model shipped for the scenario) or dqn:PATH (a checkpoint of `planner train`), "
+    "general (the shipped general planner: any field, no training) or general:PATH "
+    "(a checkpoint of `planner train --general`)"
 )
 
 SCENARIO_HELP = "a preset name (`planner scenarios` lists them) or a path to a scenario YAML file"

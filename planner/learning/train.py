@@ -458,6 +458,12 @@ def cmd_train(args) -> int:
     """Run `train` from parsed arguments and print where the policy is; 130 after Ctrl-C."""
     if args.steps is not None and args.steps < 1:
         raise CheckpointError("--steps must be at least 1")
+    if getattr(args, "general", False):
+        from planner.learning.general_train import cmd_train_general
+
+        return cmd_train_general(args)
+    if args.scenario is None:
+        raise CheckpointError("planner train: a SCENARIO to train on is required (or --general)")
     result = train(
         args.scenario,
         preset=args.preset,

@@ -11,8 +11,23 @@ def add_train_arguments(parser) -> None:
     [--resume]`."""
     parser.add_argument(
         "scenario",
+        nargs="?",
         metavar="SCENARIO",
-        help="a preset name (`planner scenarios` lists them) or a scenario YAML file",
+        help="a preset name (`planner scenarios` lists them) or a scenario YAML file (none with --general)",
+    )
+    parser.add_argument(
+        "--general",
+        action="store_true",
+        help="train the general planner instead, once for every field: an expert plans --scenarios "
+        "generated scenarios, the set network imitates it (runs/general__SEED__TIME; --ship makes it "
+        "planner/models/general.pt, `--policy general`)",
+    )
+    parser.add_argument(
+        "--scenarios",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --general: generated training scenarios the expert labels (default 160)",
     )
     parser.add_argument(
         "--preset",
@@ -26,7 +41,8 @@ def add_train_arguments(parser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="environment steps in total (default: the preset's for the scenario)",
+        help="environment steps in total (default: the preset's for the scenario); with --general, "
+        "gradient steps (default 4000)",
     )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed")
     parser.add_argument(

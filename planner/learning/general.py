@@ -1,0 +1,348 @@
+"""The general planner: one network that scores the actions of any scenario (any grid, M, tau).
+
+Its input is not a fixed-size vector but a set: one feature row per node, plus the UAV's own
+features, plus features of each of the 5 moves and of each (move, node) pair (`encode_state`,
+version `ENCODING_VERSION`). Offsets are in cells, energies in updates a battery still pays, times
+in slots: the same numbers mean the same thing on every field. The network (`GeneralNetwork`)
+embeds every node with the UAV's features, mixes the nodes by self-attention (no positional
+encoding: permuting the nodes permutes the node part of its output), pools them into a context,
+and scores every (move, node) action with a small head; the "nobody" choice (node 0) has a head of
+its own. Scores are costs, as the DQN's Q: the policy takes the feasible action of least score.
+
+`GeneralPolicy` ("general") plays a trained network greedily, masked by A(s(n)); checkpoints are a
+tensor file read with `torch.load(..., weights_only=True)` plus a JSON side file (metadata: the
+generator settings, the encoding version, the training steps), as the DQN's.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from planner.learning.checkpoint import SHIPPED_DIR, CheckpointError, _replace_atomically, load_tensors
+from twin.model import IDLE, MOVES, Model, State
+
+# Bump on any change of `encode_state`'s features: a checkpoint of another version is refused.
+ENCODING_VERSION = 1
+FORMAT = "uav-aoi-planner/general-checkpoint"
+SHIPPED_GENERAL = SHIPPED_DIR / "general.pt"
+NUM_MOVES = len(MOVES)
+# Scales that make the features O(1) on every field of the generator's ranges.
+CELLS_SCALE = 10.0  # offsets and distances, cells
+SLOTS_SCALE = 50.0  # slots and AoI
+SENDS_CAP = 10  # updates a battery can still pay, counted up to this
+NODE_FEATURES = 20
+UAV_FEATURES = 10
+MOVE_FEATURES = 6
+PAIR_FEATURES = 4
+
+
+@dataclass(frozen=True)
+class GeneralConfig:
+    """The network's sizes."""
+
+    width: int = 32
+    """units of every embedding"""
+    heads: int = 4
+    """attention heads"""
+    layers: int = 2
+    """self-attention layers over the nodes"""
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> GeneralConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise CheckpointError(f"unknown network settings {unknown}")
+        return cls(**data)
+
+
+class StateEncoder:
+    """`encode_state` for one scenario, its tables read once (`Model`'s, as numpy arrays)."""
+
+    def __init__(self, model: Model):
+        self.model = model
+        s = model.scenario
+        self.node_x = np.array([n.cell[0] for n in s.nodes], dtype=np.float64)
+        self.node_y = np.array([n.cell[1] for n in s.nodes], dtype=np.float64)
+        self.final = np.array(s.final, dtype=np.float64)
+        self.quanta = np.maximum(model.transmit_quanta, 1).astype(np.float64)  # (cells, M)
+        self.weights = model.weights
+        self.aoi_max = model.aoi_max.astype(np.float64)
+        self.battery_max = np.maximum(model.battery_max, 1).astype(np.float64)
+        self.worst_cost = float(np.dot(self.weights, self.aoi_max))  # sum lambda A_max: c(n)'s cap
+        self.weight_share = self.weights * self.aoi_max / self.worst_cost
+        self.node_to_final = (
+            np.abs(self.node_x - self.final[0]) + np.abs(self.node_y - self.final[1])
+        ) / CELLS_SCALE
+
+    def encode(self, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(nodes (M, NODE_FEATURES), uav (UAV_FEATURES,), moves (5, MOVE_FEATURES),
+        pairs (5, M, PAIR_FEATURES)), float32."""
+        model = self.model
+        m = model.num_nodes
+        cell = model.cell_index(state.cell)
+        ux, uy = state.cell
+        aoi = np.asarray(state.aoi, dtype=np.float64)
+        battery = np.asarray(state.battery, dtype=np.float64)
+        slots_left = model.tau - state.slot + 1
+        slack = model.slack(state)
+        dx, dy = self.node_x - ux, self.node_y - uy
+        dist = np.abs(dx) + np.abs(dy)
+        next_cells = model.next_cell[cell]  # (5,)
+        sends_next = np.minimum(battery[None, :] // self.quanta[next_cells], SENDS_CAP) / SENDS_CAP  # (5, M)
+        here = self.quanta[cell]
+        nodes = np.empty((m, NODE_FEATURES), dtype=np.float32)
+        nodes[:, 0] = dx / CELLS_SCALE
+        nodes[:, 1] = dy / CELLS_SCALE
+        nodes[:, 2] = dist / CELLS_SCALE
+        nodes[:, 3:8] = sends_next.T
+        nodes[:, 8] = battery >= here
+        nodes[:, 9] = np.log1p(here) / 5.0
+        nodes[:, 10] = battery / self.battery_max
+        nodes[:, 11] = np.log1p(battery) / 5.0
+        nodes[:, 12] = aoi / self.aoi_max
+        nodes[:, 13] = aoi / SLOTS_SCALE
+        nodes[:, 14] = self.aoi_max / SLOTS_SCALE
+        nodes[:, 15] = self.weights * m
+        nodes[:, 16] = self.weight_share
+        nodes[:, 17] = self.weight_share * aoi / self.aoi_max  # this node's share of c(n)
+        nodes[:, 18] = self.node_to_final
+        nodes[:, 19] = np.minimum(aoi + slots_left, self.aoi_max) / SLOTS_SCALE  # its AoI if never updated
+        fx, fy = self.final[0] - ux, self.final[1] - uy
+        distance_final = model.distance_to_final[cell]
+        uav = np.array(
+            [
+                slack / SLOTS_SCALE,
+                slack / max(slots_left, 1),
+                slots_left / SLOTS_SCALE,
+                slots_left / model.tau,
+                fx / CELLS_SCALE,
+                fy / CELLS_SCALE,
+                distance_final / CELLS_SCALE,
+                float(np.dot(self.weights, aoi)) / self.worst_cost,
+                m / 8.0,
+                float(model.arrived(state)),
+            ],
+            dtype=np.float32,
+        )
+        moves = np.zeros((NUM_MOVES, MOVE_FEATURES), dtype=np.float32)
+        moves[:, 0] = model.distance_to_final[next_cells] - distance_final  # -1, 0 or +1
+        moves[:, 1] = next_cells == cell  # stays (I, or a move off the grid)
+        moves[:, 2] = model.move_mask(state)
+        moves[:, 3] = (model.cell_x[next_cells] - ux) * fx / CELLS_SCALE  # along the way to L_f
+        moves[:, 4] = (model.cell_y[next_cells] - uy) * fy / CELLS_SCALE
+        moves[:, 5] = np.arange(NUM_MOVES) == IDLE
+        nx = model.cell_x[next_cells][:, None]
+        ny = model.cell_y[next_cells][:, None]
+        next_dist = np.abs(self.node_x[None, :] - nx) + np.abs(self.node_y[None, :] - ny)  # (5, M)
+        pairs = np.empty((NUM_MOVES, m, PAIR_FEATURES), dtype=np.float32)
+        pairs[:, :, 0] = next_dist - dist[None, :]
+        pairs[:, :, 1] = next_dist / CELLS_SCALE
+        pairs[:, :, 2] = sends_next
+        # the node can still be visited on the way to L_f from the next cell
+        pairs[:, :, 3] = next_dist + self.node_to_final[None, :] * CELLS_SCALE <= slots_left - 1
+        return nodes, uav, moves, pairs
+
+
+class _AttentionLayer(nn.Module):
+    """Self-attention over the nodes with a residual and a feed-forward block (pre-norm)."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(width)
+        self.attention = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.norm2 = nn.LayerNorm(width)
+        self.feed = nn.Sequential(nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
+
+    def forward(self, h: torch.Tensor, padding: torch.Tensor | None) -> torch.Tensor:
+        x = self.norm1(h)
+        h = h + self.attention(x, x, x, key_padding_mask=padding, need_weights=False)[0]
+        return h + self.feed(self.norm2(h))
+
+
+class GeneralNetwork(nn.Module):
+    """Scores of the 5 (M + 1) actions, as `Model.encode_action` numbers them: costs, lower is better.
+
+    Batched inputs: nodes (B, M, NODE_FEATURES), uav (B, UAV_FEATURES), moves (B, 5,
+    MOVE_FEATURES), pairs (B, 5, M, PAIR_FEATURES) and `valid` (B, M) (False: a padding node of a
+    scenario with fewer nodes than the batch's largest). Returns (B, 5, M + 1).
+    """
+
+    def __init__(self, config: GeneralConfig = GeneralConfig()):
+        super().__init__()
+        w = config.width
+        self.config = config
+        self.node_in = nn.Sequential(nn.Linear(NODE_FEATURES + UAV_FEATURES, w), nn.ReLU(), nn.Linear(w, w))
+        self.layers = nn.ModuleList(_AttentionLayer(w, config.heads) for _ in range(config.layers))
+        self.uav_in = nn.Sequential(nn.Linear(UAV_FEATURES, w), nn.ReLU())
+        self.move_in = nn.Sequential(nn.Linear(MOVE_FEATURES, w), nn.ReLU())
+        self.context = nn.Sequential(nn.Linear(3 * w, w), nn.ReLU())
+        # (move, node j): one hidden layer over the node's embedding, the context, the move's and
+        # the pair's features, its first layer split by input so each part is projected once
+        self.pair_node = nn.Linear(w, w)
+        self.pair_context = nn.Linear(w, w, bias=False)
+        self.pair_move = nn.Linear(w, w, bias=False)
+        self.pair_features = nn.Linear(PAIR_FEATURES, w, bias=False)
+        self.pair_out = nn.Sequential(nn.ReLU(), nn.Linear(w, 1))
+        # (move, nobody): the context and the move
+        self.none_head = nn.Sequential(nn.Linear(2 * w, w), nn.ReLU(), nn.Linear(w, 1))
+
+    def forward(self, nodes, uav, moves, pairs, valid) -> torch.Tensor:
+        b, m, _ = nodes.shape
+        h = self.node_in(torch.cat([nodes, uav[:, None, :].expand(b, m, uav.shape[-1])], dim=-1))
+        padding = None if bool(valid.all()) else ~valid
+        for layer in self.layers:
+            h = layer(h, padding)
+        weight = valid.to(h.dtype)[..., None]
+        mean = (h * weight).sum(1) / weight.sum(1).clamp(min=1.0)
+        peak = h.masked_fill(~valid[..., None], -1e4).max(dim=1).values
+        ctx = self.context(torch.cat([mean, peak, self.uav_in(uav)], dim=-1))  # (B, w)
+        move = self.move_in(moves)  # (B, 5, w)
+        w = h.shape[-1]
+        hidden = (
+            self.pair_node(h)[:, None, :, :]
+            + (self.pair_context(ctx)[:, None, :] + self.pair_move(move))[:, :, None, :]
+            + self.pair_features(pairs)
+        )  # (B, 5, M, w)
+        node_scores = self.pair_out(hidden).squeeze(-1)  # (B, 5, M)
+        none_scores = self.none_head(torch.cat([ctx[:, None, :].expand(b, NUM_MOVES, w), move], dim=-1))
+        return torch.cat([none_scores, node_scores], dim=-1)  # (B, 5, M + 1)
+
+
+def state_tensors(encoder: StateEncoder, state: State) -> tuple[torch.Tensor, ...]:
+    """One state as a batch of one: the network's inputs."""
+    nodes, uav, moves, pairs = encoder.encode(state)
+    valid = torch.ones((1, nodes.shape[0]), dtype=torch.bool)
+    return (
+        torch.from_numpy(nodes)[None],
+        torch.from_numpy(uav)[None],
+        torch.from_numpy(moves)[None],
+        torch.from_numpy(pairs)[None],
+        valid,
+    )
+
+
+def greedy_general_action(network: GeneralNetwork, encoder: StateEncoder, state: State) -> int:
+    """The feasible action of least score at `state`."""
+    model = encoder.model
+    with torch.no_grad():
+        scores = network(*state_tensors(encoder, state)).reshape(-1)
+    mask = torch.from_numpy(model.action_mask(state))
+    return int(scores.masked_fill(~mask, torch.inf).argmin())
+
+
+def general_episode(network: GeneralNetwork, model: Model) -> tuple[float, list[int]]:
+    """One greedy episode in the twin: (G, its tau actions)."""
+    encoder = StateEncoder(model)
+    state = model.initial_state()
+    states, actions = [state], []
+    while not model.done(state):
+        action = (
+            greedy_general_action(network, encoder, state)
+            if not model.arrived(state)
+            else model.encode_action("I", 0)
+        )
+        state, _ = model.step(state, action)
+        states.append(state)
+        actions.append(action)
+    return model.sum_aoi_of_states(states), actions
+
+
+class GeneralPolicy:
+    """The greedy policy of the general network (name "general"), on any scenario."""
+
+    name = "general"
+
+    def __init__(self, network: GeneralNetwork, metadata: dict):
+        self.network = network.eval()
+        self.metadata = metadata
+        self._encoder: StateEncoder | None = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path = SHIPPED_GENERAL) -> GeneralPolicy:
+        network, metadata = load_general(path)
+        return cls(network, metadata)
+
+    def reset(self, model: Model, seed: int | None = None) -> None:
+        if self._encoder is None or self._encoder.model is not model:
+            self._encoder = StateEncoder(model)
+
+    def act(self, state: State) -> int:
+        assert self._encoder is not None, "reset() first"
+        model = self._encoder.model
+        if model.arrived(state):
+            return model.encode_action("I", 0)
+        return greedy_general_action(self.network, self._encoder, state)
+
+
+def metadata_file(path: Path) -> Path:
+    return Path(path).with_suffix(".json")
+
+
+def save_general(path: str | Path, network: GeneralNetwork, metadata: dict) -> Path:
+    """`path` (.pt: the weights alone) and its .json metadata, each written atomically."""
+    path = Path(path).with_suffix(".pt")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    body = {
+        "format": FORMAT,
+        "encoding_version": ENCODING_VERSION,
+        "network": network.config.to_json(),
+        **metadata,
+    }
+    state = {k: v.detach().cpu().clone() for k, v in network.state_dict().items()}
+    _replace_atomically(path, lambda p: torch.save(state, p))
+    _replace_atomically(metadata_file(path), lambda p: p.write_text(json.dumps(body, indent=2) + "\n"))
+    return path
+
+
+def load_general(path: str | Path) -> tuple[GeneralNetwork, dict]:
+    """(network, metadata) of a general checkpoint; a one-line CheckpointError when unusable."""
+    path = Path(path).with_suffix(".pt")
+    meta_path = metadata_file(path)
+    try:
+        metadata = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{meta_path}: no such general-model metadata file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{meta_path}: not readable metadata ({exc})") from None
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
+        raise CheckpointError(f"{meta_path}: not a general-model checkpoint of this planner")
+    if metadata.get("encoding_version") != ENCODING_VERSION:
+        raise CheckpointError(
+            f"{meta_path}: trained on state encoding version {metadata.get('encoding_version')}, this "
+            f"planner uses {ENCODING_VERSION}; retrain it with `planner train --general`"
+        )
+    network = GeneralNetwork(GeneralConfig.from_json(metadata["network"]))
+    state = load_tensors(path)  # weights_only=True
+    try:
+        network.load_state_dict(state)
+    except RuntimeError as exc:
+        reason = str(exc).strip().splitlines()[0]
+        raise CheckpointError(
+            f"{path}: the weights do not fit the network its metadata describes ({reason})"
+        ) from None
+    metadata["path"] = str(path)
+    return network.eval(), metadata
+
+
+def make_general_policy(spec: str) -> GeneralPolicy:
+    """`general` (the shipped model) or `general:PATH` (a checkpoint of `planner train --general`)."""
+    if spec == "general":
+        if not SHIPPED_GENERAL.exists():
+            raise CheckpointError(
+                f"no shipped general model ({SHIPPED_GENERAL}); train one with `planner train --general`"
+            )
+        return GeneralPolicy.from_checkpoint(SHIPPED_GENERAL)
+    prefix = "general:"
+    if not spec.startswith(prefix) or not spec[len(prefix) :]:
+        raise CheckpointError(f"policy {spec!r}: expected 'general' or 'general:PATH' to a checkpoint")
+    return GeneralPolicy.from_checkpoint(spec[len(prefix) :])

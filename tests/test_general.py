@@ -1,0 +1,104 @@
+"""The general planner: order invariance, masking, checkpoints, and a short training run."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from planner.learning.checkpoint import CheckpointError
+from planner.learning.general import (
+    GeneralNetwork,
+    GeneralPolicy,
+    StateEncoder,
+    load_general,
+    save_general,
+    state_tensors,
+)
+from planner.policies.base import run_episode
+from twin.generator import generate_scenario
+from twin.model import Model, State
+
+
+def scores(network, model, state):
+    with torch.no_grad():
+        return network(*state_tensors(StateEncoder(model), state))[0]  # (5, M + 1)
+
+
+def test_permuting_the_nodes_permutes_the_node_part_of_the_scores():
+    torch.manual_seed(0)
+    network = GeneralNetwork().eval()
+    scenario = next(s for s in map(generate_scenario, range(11, 100)) if s.num_nodes >= 4)
+    m = scenario.num_nodes
+    model = Model(scenario)
+    state = State(
+        slot=3,
+        cell=scenario.start,
+        aoi=tuple(min(2 + j, n.aoi_max) for j, n in enumerate(scenario.nodes)),
+        battery=tuple(n.battery_quanta - (j % 2) for j, n in enumerate(scenario.nodes)),
+    )
+    perm = np.random.default_rng(1).permutation(m)
+    permuted = Model(dataclasses.replace(scenario, nodes=tuple(scenario.nodes[p] for p in perm)))
+    permuted_state = dataclasses.replace(
+        state, aoi=tuple(state.aoi[p] for p in perm), battery=tuple(state.battery[p] for p in perm)
+    )
+    q, q_perm = scores(network, model, state), scores(network, permuted, permuted_state)
+    assert torch.allclose(q_perm[:, 1:], q[:, 1:][:, perm], atol=1e-5)
+    assert torch.allclose(q_perm[:, 0], q[:, 0], atol=1e-5)  # "nobody" does not depend on the order
+    assert not torch.allclose(q[:, 1:], q[:, 1:][:, np.roll(np.arange(m), 1)])  # nodes do differ
+
+
+def test_padding_nodes_change_nothing():
+    torch.manual_seed(0)
+    network = GeneralNetwork().eval()
+    model = Model(generate_scenario(5))
+    inputs = state_tensors(StateEncoder(model), model.initial_state())
+    nodes, uav, moves, pairs, valid = inputs
+    pad = 3
+    padded = (
+        torch.cat([nodes, torch.randn(1, pad, nodes.shape[2])], dim=1),
+        uav,
+        moves,
+        torch.cat([pairs, torch.randn(1, 5, pad, pairs.shape[3])], dim=2),
+        torch.cat([valid, torch.zeros(1, pad, dtype=torch.bool)], dim=1),
+    )
+    with torch.no_grad():
+        assert torch.allclose(network(*padded)[0, :, : model.num_nodes + 1], network(*inputs)[0], atol=1e-5)
+
+
+def test_an_untrained_network_only_takes_feasible_actions_on_any_field():
+    torch.manual_seed(0)
+    policy = GeneralPolicy(GeneralNetwork(), {})
+    for seed in range(3):
+        model = Model(generate_scenario(seed))
+        g, actions = run_episode(model, policy)  # checked steps: an infeasible action raises
+        assert len(actions) == model.tau and g > 0
+
+
+def test_a_checkpoint_loads_with_weights_only(tmp_path, monkeypatch):
+    torch.manual_seed(0)
+    network = GeneralNetwork()
+    path = save_general(tmp_path / "general.pt", network, {"training_steps": 3})
+    loads = []
+    real_load = torch.load
+
+    def spy(*args, **kwargs):
+        loads.append(kwargs.get("weights_only"))
+        return real_load(*args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", spy)
+    loaded, metadata = load_general(path)
+    assert loads == [True] and metadata["training_steps"] == 3
+    model = Model(generate_scenario(2))
+    state = model.initial_state()
+    assert torch.equal(scores(loaded, model, state), scores(network.eval(), model, state))
+
+
+def test_a_foreign_or_outdated_checkpoint_is_refused_in_one_line(tmp_path):
+    path = save_general(tmp_path / "g.pt", GeneralNetwork(), {})
+    meta = path.with_suffix(".json")
+    meta.write_text(meta.read_text().replace('"encoding_version": 1', '"encoding_version": 0'))
+    with pytest.raises(CheckpointError, match="encoding version 0"):
+        load_general(path)
+    with pytest.raises(CheckpointError, match="no such"):
+        load_general(tmp_path / "missing.pt")
