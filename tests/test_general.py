@@ -11,12 +11,14 @@ from planner.learning.general import (
     GeneralNetwork,
     GeneralPolicy,
     StateEncoder,
+    general_episode,
     load_general,
     save_general,
     state_tensors,
 )
+from planner.learning.general_train import GeneralTrainConfig, train_general
 from planner.policies.base import run_episode
-from twin.generator import generate_scenario
+from twin.generator import GeneratorSettings, generate_scenario
 from twin.model import Model, State
 
 
@@ -102,3 +104,22 @@ def test_a_foreign_or_outdated_checkpoint_is_refused_in_one_line(tmp_path):
         load_general(path)
     with pytest.raises(CheckpointError, match="no such"):
         load_general(tmp_path / "missing.pt")
+
+
+SMALL = GeneratorSettings(grid_max=6, nodes_max=2, tau_max=20)
+
+
+def test_a_short_training_run_improves_g_on_a_held_out_scenario(tmp_path):
+    held_out = Model(generate_scenario(3, SMALL))  # seed 3: never a training or validation seed
+    torch.manual_seed(0)
+    before, _ = general_episode(GeneralNetwork(), held_out)  # the network train_general starts from
+    config = GeneralTrainConfig(
+        scenarios=8, validation_scenarios=1, steps=150, batch_size=64, validation_interval=50
+    )
+    summary = train_general(tmp_path / "run", config, SMALL, seed=0, progress=False)
+    network, metadata = load_general(summary["checkpoint"])
+    after, _ = general_episode(network, held_out)
+    assert metadata["training_steps"] > 0 and metadata["generator"]["grid_max"] == 6
+    assert after < before
+    assert (tmp_path / "run" / "labels.jsonl").read_text().count("\n") == 9
+    assert (tmp_path / "run" / "metrics.csv").read_text().count("\n") == 4  # header + 3 validations

@@ -145,7 +145,8 @@ def _stderr_log(line: str) -> None:
 
 
 def auto_policy(model: Model, plan_seconds: float | None, log=None):
-    """The `auto` policy, with the shipped DQN as a candidate where one exists for the scenario."""
+    """The `auto` policy, with the shipped DQN as a candidate where one exists for the scenario, and
+    the shipped general model on every scenario."""
     from planner.policies.auto import AutoPolicy
 
     if plan_seconds is not None and not plan_seconds > 0:
@@ -156,6 +157,10 @@ def auto_policy(model: Model, plan_seconds: float | None, log=None):
         from planner.learning.dqn import make_dqn_policy
 
         candidates["dqn"] = make_dqn_policy("dqn", model.scenario)
+    if (SHIPPED_MODELS / "general.pt").exists():  # the general planner: a seed on every scenario
+        from planner.learning.general import make_general_policy
+
+        candidates["general"] = make_general_policy("general")
     return AutoPolicy(plan_seconds, candidates=candidates, progress=log, budget_started=budget_started)
 
 

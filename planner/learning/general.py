@@ -234,10 +234,9 @@ def state_tensors(encoder: StateEncoder, state: State) -> tuple[torch.Tensor, ..
 def greedy_general_action(network: GeneralNetwork, encoder: StateEncoder, state: State) -> int:
     """The feasible action of least score at `state`."""
     model = encoder.model
-    with torch.no_grad():
-        scores = network(*state_tensors(encoder, state)).reshape(-1)
-    mask = torch.from_numpy(model.action_mask(state))
-    return int(scores.masked_fill(~mask, torch.inf).argmin())
+    with torch.inference_mode():
+        scores = network(*state_tensors(encoder, state)).reshape(-1).numpy()
+    return int(np.where(model.action_mask(state), scores, np.inf).argmin())
 
 
 def general_episode(network: GeneralNetwork, model: Model) -> tuple[float, list[int]]:

@@ -303,7 +303,7 @@ def _imitate(
             optimizer.step()
             schedule.step()
             steps += 1
-            loss_sum, accuracy_sum, count = loss_sum + float(loss), accuracy_sum + float(accuracy), count + 1
+            loss_sum, accuracy_sum, count = loss_sum + loss.item(), accuracy_sum + accuracy.item(), count + 1
             if steps % config.validation_interval == 0 or steps == config.steps:
                 train_seconds = time.perf_counter() - t0
                 gap = validation_gap(network, validation_models, validation_g)
