@@ -102,14 +102,17 @@ def main() -> int:
     parser.add_argument("--no-presets", action="store_true")
     parser.add_argument("--decision-only", action="store_true")
     parser.add_argument("--model", default=str(SHIPPED_GENERAL), metavar="PATH")
+    parser.add_argument("--only-presets", action="store_true")
+    parser.add_argument("--csv", default=str(ROOT / "benchmarks" / "results" / "bench_general.csv"))
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"uptime: {os.popen('uptime').read().strip()}", flush=True)
     policy = GeneralPolicy.from_checkpoint(args.model)
     if not args.decision_only:
-        out = ROOT / "benchmarks" / "results" / "bench_general.csv"
+        out = Path(args.csv)
         out.parent.mkdir(parents=True, exist_ok=True)
-        instances = [("held-out", generate_scenario(seed)) for seed in range(args.held_out)]
+        held_out = 0 if args.only_presets else args.held_out
+        instances = [("held-out", generate_scenario(seed)) for seed in range(held_out)]
         if not args.no_presets:
             instances += [("preset", s) for s in PRESETS.values()]
         rows = []

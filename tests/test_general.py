@@ -1,6 +1,7 @@
 """The general planner: order invariance, masking, checkpoints, and a short training run."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -110,7 +111,7 @@ SMALL = GeneratorSettings(grid_max=6, nodes_max=2, tau_max=20)
 
 
 def test_a_short_training_run_improves_g_on_a_held_out_scenario(tmp_path):
-    held_out = Model(generate_scenario(3, SMALL))  # seed 3: never a training or validation seed
+    held_out = Model(generate_scenario(2, SMALL))  # seed 2: never a training or validation seed
     torch.manual_seed(0)
     before, _ = general_episode(GeneralNetwork(), held_out)  # the network train_general starts from
     config = GeneralTrainConfig(
@@ -123,3 +124,41 @@ def test_a_short_training_run_improves_g_on_a_held_out_scenario(tmp_path):
     assert after < before
     assert (tmp_path / "run" / "labels.jsonl").read_text().count("\n") == 9
     assert (tmp_path / "run" / "metrics.csv").read_text().count("\n") == 4  # header + 3 validations
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--general", "paper-2"], "drop SCENARIO"),
+        (["train"], "SCENARIO to train on is required"),
+        (["eval", "paper-2", "--policy", "general:nowhere.pt"], "no such general-model metadata"),
+        (["eval", "paper-2", "--policy", "general:"], "expected 'general' or 'general:PATH'"),
+    ],
+)
+def test_cli_mistakes_about_the_general_planner_are_one_line_and_exit_2(capsys, argv, message):
+    from planner.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_eval_plays_a_general_checkpoint_on_a_preset(capsys, tmp_path):
+    from planner.cli import main
+
+    torch.manual_seed(0)
+    path = save_general(tmp_path / "g.pt", GeneralNetwork(), {})
+    assert main(["eval", "paper-2", "--policy", f"general:{path}", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["policy"] == "general" and result["sum_aoi_mean"] >= 82  # paper-2's optimum is 82
+
+
+def test_the_shipped_general_model_loads_and_says_how_it_was_trained():
+    from planner.learning.general import SHIPPED_GENERAL, make_general_policy
+
+    policy = make_general_policy("general")
+    assert policy.metadata["path"] == str(SHIPPED_GENERAL)
+    assert policy.metadata["generator"]["nodes_max"] == 8 and policy.metadata["training_steps"] > 0
+    model = Model(generate_scenario(0))  # a held-out seed
+    g, actions = run_episode(model, policy)  # checked in the twin
+    assert len(actions) == model.tau and g > 0

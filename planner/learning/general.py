@@ -38,7 +38,7 @@ SLOTS_SCALE = 50.0  # slots and AoI
 SENDS_CAP = 10  # updates a battery can still pay, counted up to this
 NODE_FEATURES = 20
 UAV_FEATURES = 10
-MOVE_FEATURES = 6
+MOVE_FEATURES = 8
 PAIR_FEATURES = 4
 
 
@@ -141,6 +141,10 @@ class StateEncoder:
         moves[:, 3] = (model.cell_x[next_cells] - ux) * fx / CELLS_SCALE  # along the way to L_f
         moves[:, 4] = (model.cell_y[next_cells] - uy) * fy / CELLS_SCALE
         moves[:, 5] = np.arange(NUM_MOVES) == IDLE
+        # reaching L_f ends data collection (docs/model.md): early, every AoI then ages to tau
+        arrives = next_cells == model.final_index
+        moves[:, 6] = arrives
+        moves[:, 7] = arrives * (slots_left - 1) / SLOTS_SCALE
         nx = model.cell_x[next_cells][:, None]
         ny = model.cell_y[next_cells][:, None]
         next_dist = np.abs(self.node_x[None, :] - nx) + np.abs(self.node_y[None, :] - ny)  # (5, M)

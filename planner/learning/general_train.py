@@ -187,7 +187,7 @@ def train_general(
                 f"label {row['seed']}: expert G = {row['sum_aoi']:.6g} ({row['seconds']:.1f} s)", flush=True
             ),
         )
-        label_seconds = time.perf_counter() - started
+        label_seconds = time.perf_counter() - started  # this run's part; the labels' own total below
         if interrupt.is_set():
             say(f"interrupted while labelling ({len(labels)} labelled): resume with --resume --out {out}")
             return {**summary, "interrupted": True}
@@ -196,7 +196,13 @@ def train_general(
         dataset = build_dataset(train_rows, settings)
         validation_models = [Model(generate_scenario(s, settings)) for s in valid_seeds]
         validation_g = [float(labels[s]["sum_aoi"]) for s in valid_seeds]
-        say(f"{len(dataset)} states from {len(train_rows)} expert plans ({label_seconds:.0f} s of labelling)")
+        expert_seconds = sum(
+            float(labels[s]["seconds"]) for s in [*_seeds(TRAIN_SEED_BASE, config.scenarios), *valid_seeds]
+        )
+        say(
+            f"{len(dataset)} states from {len(train_rows)} expert plans ({expert_seconds:.0f} s of "
+            f"labelling in all, {label_seconds:.0f} s of it in this run)"
+        )
         summary.update(
             _imitate(
                 out,
@@ -210,14 +216,26 @@ def train_general(
                 interrupt,
                 say,
                 init,
+                expert_seconds,
             )
         )
-        summary["label_seconds"] = label_seconds
+        summary["label_seconds"] = expert_seconds
     return summary
 
 
 def _imitate(
-    out, dataset, validation_models, validation_g, config, settings, seed, resume, interrupt, say, init
+    out,
+    dataset,
+    validation_models,
+    validation_g,
+    config,
+    settings,
+    seed,
+    resume,
+    interrupt,
+    say,
+    init,
+    expert_seconds,
 ):
     torch.manual_seed(seed)
     network = GeneralNetwork(GeneralConfig())
@@ -262,6 +280,7 @@ def _imitate(
             "train_seeds": [TRAIN_SEED_BASE, TRAIN_SEED_BASE + config.scenarios],
             "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + len(validation_models)],
             "training_states": len(dataset),
+            "label_seconds": expert_seconds,
             "training_steps": steps,
             "train_seconds": train_seconds,
             "validation_gap": gap,
