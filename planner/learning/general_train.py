@@ -203,40 +203,17 @@ def train_general(
             f"{len(dataset)} states from {len(train_rows)} expert plans ({expert_seconds:.0f} s of "
             f"labelling in all, {label_seconds:.0f} s of it in this run)"
         )
-        summary.update(
-            _imitate(
-                out,
-                dataset,
-                validation_models,
-                validation_g,
-                config,
-                settings,
-                seed,
-                resume,
-                interrupt,
-                say,
-                init,
-                expert_seconds,
-            )
-        )
+        validation = (validation_models, validation_g)
+        run = (resume, interrupt, say, init)  # how the run goes: resumed, stopped, reported, started from
+        summary.update(_imitate(out, dataset, validation, config, settings, seed, run, expert_seconds))
         summary["label_seconds"] = expert_seconds
     return summary
 
 
-def _imitate(
-    out,
-    dataset,
-    validation_models,
-    validation_g,
-    config,
-    settings,
-    seed,
-    resume,
-    interrupt,
-    say,
-    init,
-    expert_seconds,
-):
+def _imitate(out, dataset, validation, config, settings, seed, run, expert_seconds) -> dict:
+    """The imitation loop: gradient steps, validations, checkpoints (the module docstring)."""
+    validation_models, validation_g = validation
+    resume, interrupt, say, init = run
     torch.manual_seed(seed)
     network = GeneralNetwork(GeneralConfig())
     if init is not None:
