@@ -162,3 +162,23 @@ def test_the_shipped_general_model_loads_and_says_how_it_was_trained():
     model = Model(generate_scenario(0))  # a held-out seed
     g, actions = run_episode(model, policy)  # checked in the twin
     assert len(actions) == model.tau and g > 0
+
+
+def test_a_stopped_run_resumes_where_it_stopped(tmp_path):
+    config = GeneralTrainConfig(
+        scenarios=2,
+        validation_scenarios=1,
+        steps=10,
+        batch_size=16,
+        validation_interval=10,
+        checkpoint_interval=5,
+    )
+    first = train_general(tmp_path, config, SMALL, seed=0, progress=False)
+    assert first["steps"] == 10
+    labels = (tmp_path / "labels.jsonl").read_text()
+    more = dataclasses.replace(config, steps=20)
+    second = train_general(tmp_path, more, SMALL, seed=0, progress=False, resume=True)
+    assert second["steps"] == 20 and second["train_seconds"] >= first["train_seconds"]
+    assert (tmp_path / "labels.jsonl").read_text() == labels  # labelled seeds are not planned again
+    rows = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert [row.split(",")[0] for row in rows[1:]] == ["10", "20"]
