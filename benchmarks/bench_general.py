@@ -56,14 +56,18 @@ FIELDS = (
 )
 
 
-def measure(model: Model, policy: GeneralPolicy, plan_seconds: float) -> dict:
+def measure(model: Model, policy: GeneralPolicy, plan_seconds: float, rank_bound_only: bool = False) -> dict:
     general_g, general_actions = run_episode(model, policy)
     distance_g, distance_actions = run_episode(model, DistancePolicy())
     random_g = evaluate(model, RandomWalkPolicy(), RANDOM_EPISODES).sum_aoi_mean
     seeds = {"general": general_actions, "distance": distance_actions}
     best = solve_auto(model, seconds=plan_seconds, seeds=seeds).sum_aoi
     lower = certified_lower_bound(
-        model, upper_bound=best, state_budget=LOWER_BOUND_STATES, wide_relaxation=False
+        model,
+        upper_bound=best,
+        state_budget=LOWER_BOUND_STATES,
+        wide_relaxation=False,
+        relaxations=not rank_bound_only,
     ).value
     s = model.scenario
     return {
@@ -103,6 +107,13 @@ def main() -> int:
     parser.add_argument("--decision-only", action="store_true")
     parser.add_argument("--model", default=str(SHIPPED_GENERAL), metavar="PATH")
     parser.add_argument("--only-presets", action="store_true")
+    parser.add_argument("--first-seed", type=int, default=0, metavar="K", help="held-out seeds K..K+N-1")
+    parser.add_argument(
+        "--rank-bound-only",
+        action="store_true",
+        help="the lower bound from the rank relaxation alone: instant and weak (the dual tables took "
+        "over 8 minutes on a 7-node held-out scenario at load 10)",
+    )
     parser.add_argument("--csv", default=str(ROOT / "benchmarks" / "results" / "bench_general.csv"))
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -112,7 +123,10 @@ def main() -> int:
         out = Path(args.csv)
         out.parent.mkdir(parents=True, exist_ok=True)
         held_out = 0 if args.only_presets else args.held_out
-        instances = [("held-out", generate_scenario(seed)) for seed in range(held_out)]
+        instances = [
+            ("held-out", generate_scenario(seed))
+            for seed in range(args.first_seed, args.first_seed + held_out)
+        ]
         if not args.no_presets:
             instances += [("preset", s) for s in PRESETS.values()]
         rows = []
@@ -120,7 +134,10 @@ def main() -> int:
             writer = csv.DictWriter(f, FIELDS)
             writer.writeheader()
             for kind, scenario in instances:
-                row = {"set": kind, **measure(Model(scenario), policy, args.plan_seconds)}
+                row = {
+                    "set": kind,
+                    **measure(Model(scenario), policy, args.plan_seconds, args.rank_bound_only),
+                }
                 rows.append(row)
                 writer.writerow(row)
                 f.flush()
