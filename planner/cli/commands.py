@@ -151,7 +151,8 @@ def _stderr_log(line: str) -> None:
 
 
 def auto_policy(model: Model, plan_seconds: float | None, log=None):
-    """The `auto` policy, with the shipped DQN as a candidate where one exists for the scenario."""
+    """The `auto` policy, with the shipped DQN as a candidate where one exists for the scenario, and
+    the shipped general model on every scenario."""
     from planner.policies.auto import AutoPolicy
 
     if plan_seconds is not None and not plan_seconds > 0:
@@ -162,6 +163,10 @@ def auto_policy(model: Model, plan_seconds: float | None, log=None):
         from planner.learning.dqn import make_dqn_policy
 
         candidates["dqn"] = make_dqn_policy("dqn", model.scenario)
+    if (SHIPPED_MODELS / "general.pt").exists():  # the general planner: a seed on every scenario
+        from planner.learning.general import make_general_policy
+
+        candidates["general"] = make_general_policy("general")
     return AutoPolicy(plan_seconds, candidates=candidates, progress=log, budget_started=budget_started)
 
 
@@ -174,7 +179,8 @@ def plan_auto(model: Model, plan_seconds: float | None, log):
 
 
 def make_cli_policy(name: str, model: Model, plan_seconds: float | None = None, log=None, **kwargs):
-    """A policy from its CLI name: auto, distance, random, exact, beam, dqn (the shipped model), dqn:PATH."""
+    """A policy from its CLI name: auto, distance, random, exact, beam, dqn (the shipped model), dqn:PATH,
+    general (the shipped general model), general:PATH."""
     if name == "auto":
         from planner.search.auto import DEFAULT_PLAN_SECONDS
 
@@ -183,6 +189,10 @@ def make_cli_policy(name: str, model: Model, plan_seconds: float | None = None, 
         from planner.learning.dqn import make_dqn_policy
 
         return make_dqn_policy(name, model.scenario)
+    if name == "general" or name.startswith("general:"):
+        from planner.learning.general import make_general_policy
+
+        return make_general_policy(name)
     from planner.policies.baselines import make_policy
 
     try:
