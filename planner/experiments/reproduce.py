@@ -27,10 +27,18 @@ from pathlib import Path
 
 FIGURES = ("fig3", "fig4", "fig5a", "fig5b", "fig5c")
 DEFAULT_OUT = Path("reproduce")
-# The budget of a scenario 3-5 run (tau = 100: 300k steps, about a minute on one core): past it
-# the greedy G of the default preset improves by a few percent per extra minute (measured on
-# paper-4-tau100: 655 at 250k steps, 634 at 970k).
-FIG5_STEPS_PER_SLOT = 3_000
+# Scenarios 3-5 train the `demo` preset (DQfD on auto's plan, its own length: 250 steps per slot,
+# under a minute at tau = 100), 3 seeds: without the plan the default preset stays 6-52% above it
+# at 3000 steps per slot (issue 17, benchmarks/results/learner_gap.md).
+FIG5_PRESET = "demo"
+FIG5_SEEDS = 3
+# The bound of each instance: the exact optimum where the exact search, pruned by auto's plan,
+# proves it in FIG5_EXACT_SECONDS; it is tried only where it is known to end in minutes (tau <= 40,
+# or batteries of at most 4 quanta: paper-3-e4 proves in 92 s), elsewhere it runs out of memory
+# or time. Everywhere else: `certified_lower_bound`.
+FIG5_EXACT_SECONDS = 240.0
+FIG5_EXACT_MAX_SLOTS = 40
+FIG5_EXACT_MAX_BATTERY = 4
 # States the lower-bound search of each Fig. 5 instance expands (certified_lower_bound); the quick
 # run takes only the rank relaxation and a short search (the others cost minutes there).
 FIG5_BOUND_STATES = 2_000_000
@@ -84,11 +92,11 @@ def _family(name: str, family: str, quick_members: list[str]) -> Callable[[bool]
         return {
             "name": name,
             "scenarios": quick_members if quick else [family],
-            "seeds": 1,
+            "seeds": QUICK["seeds"] if quick else FIG5_SEEDS,
             "policies": ["dqn", "distance", "random"],
             "episodes": {"random": episodes},
             "bound": "auto",
-            "train": _train(quick, FIG5_STEPS_PER_SLOT),
+            "train": {"preset": "default", "steps": QUICK["steps"]} if quick else {"preset": FIG5_PRESET},
         }
 
     return spec
@@ -101,6 +109,43 @@ def _train(quick: bool, steps_per_slot: int | None) -> dict:
     if steps_per_slot is None:
         return {"preset": "default"}
     return {"preset": "default", "steps_per_slot": steps_per_slot}
+
+
+def certify_instance(name: str, quick: bool) -> tuple[float, str, float]:
+    """(best G found here, its method, the bound) of one Fig. 5 instance, for the figures' two lines:
+    auto's plan in its deterministic budget, then the exact optimum where it is proven within
+    FIG5_EXACT_SECONDS (the bound is then the optimum itself), else `certified_lower_bound` pruned
+    by auto's G. Run in a process of its own beside the sweep (`reproduce`)."""
+    from planner.search.auto import solve_auto_fixed
+    from planner.search.lower_bound import certified_lower_bound
+    from planner.search.solver import SolverTimeout, solve_exact
+    from twin.model import Model
+    from twin.scenario import load_scenario
+
+    model = Model(load_scenario(name))
+    planned = solve_auto_fixed(model).solution
+    if planned.optimal:
+        return planned.sum_aoi, "exact", planned.sum_aoi
+    scenario = model.scenario
+    if not quick and (
+        scenario.tau <= FIG5_EXACT_MAX_SLOTS
+        or max(node.battery_quanta for node in scenario.nodes) <= FIG5_EXACT_MAX_BATTERY
+    ):
+        try:
+            optimum = solve_exact(model, upper_bound=planned.sum_aoi, time_limit_s=FIG5_EXACT_SECONDS)
+            return optimum.sum_aoi, "exact", optimum.sum_aoi
+        except SolverTimeout:
+            pass
+    found = certified_lower_bound(
+        model,
+        state_budget=FIG5_BOUND_STATES_QUICK if quick else FIG5_BOUND_STATES,
+        upper_bound=planned.sum_aoi,
+        wide_relaxation=not quick,
+        relaxations=not quick,
+    )
+    if found.method == "exact":
+        return found.value, "exact", found.value
+    return planned.sum_aoi, "auto", found.value
 
 
 # --- rendering --------------------------------------------------------------------------------
@@ -318,24 +363,28 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
         scenario = load_scenario(row["scenario"])
         return float(scenario.tau if axis == "tau" else scenario.nodes[0].battery_quanta)
 
-    def render(rows: list[dict], out: Path, quick: bool = False) -> str:
+    def render(rows: list[dict], out: Path, quick: bool = False, certified: dict | None = None) -> str:
         plt = _pyplot()
         points = []
         for scenario, group in _by_scenario(rows).items():
             g = {p: statistics.median(r["sum_aoi"][p] for r in group) for p in ("dqn", "distance", "random")}
-            best, method, lower = _best_and_lower_bound(scenario, group, quick)
+            found = (certified or {}).get(scenario) or certify_instance(scenario, quick)
+            best, method, lower = _best_and_lower_bound(group, found)
             points.append((x_of(group[0]), scenario, g, best, method, lower))
         points.sort()
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         xs = [p[0] for p in points]
+        seeds = max(len(group) for group in _by_scenario(rows).values())
         for policy in ("dqn", "distance", "random"):
             colour, marker, text = STYLE[policy]
+            if policy == "dqn":
+                text = _dqn_label(rows, seeds)
             ax.plot(xs, [p[2][policy] for p in points], marker=marker, color=colour, label=text)
         colour, _, text = STYLE["best"]
         methods = sorted({p[4] for p in points})
         ax.plot(xs, [p[3] for p in points], "--", color=colour, label=f"{text} ({', '.join(methods)})")
         colour, _, text = STYLE["lower_bound"]
-        ax.plot(xs, [p[5] for p in points], ":", color=colour, label=text)
+        ax.plot(xs, [p[5] for p in points], ":", color=colour, label=f"{text} (the optimum where proven)")
         if log:
             ax.set_xscale("log", base=2)
         ax.set(xlabel=label, ylabel="G (weighted sum AoI)")
@@ -382,29 +431,26 @@ def _family_renderer(name: str, axis: str, label: str, log: bool) -> Callable:
     return render
 
 
-def _best_and_lower_bound(scenario: str, group: list[dict], quick: bool) -> tuple[float, str, float]:
-    """(best known G, the method that reached it, certified lower bound) of one Fig. 5 instance:
-    the best of the sweep's bound job (exact or beam) and every plan its trials flew, against
-    `certified_lower_bound` pruned by it (whose search may find the optimum itself)."""
-    from planner.search.lower_bound import certified_lower_bound
-    from twin.model import Model
-    from twin.scenario import load_scenario
-
+def _best_and_lower_bound(group: list[dict], certified: tuple[float, str, float]) -> tuple[float, str, float]:
+    """(best known G, the method that reached it, its bound) of one Fig. 5 instance: the least G of
+    the sweep's bound job, every plan its trials flew and `certify_instance`'s, and that bound."""
+    found_g, found_method, lower = certified
     plans = {group[0]["bound_method"]: group[0]["bound"]} if group[0]["bound"] is not None else {}
     for policy in ("dqn", "distance"):
         plans[policy] = min(min(r["sum_aoi"][policy] for r in group), plans.get(policy, math.inf))
     method, best = min(plans.items(), key=lambda kv: kv[1])
-    budget = FIG5_BOUND_STATES_QUICK if quick else FIG5_BOUND_STATES
-    found = certified_lower_bound(
-        Model(load_scenario(scenario)),
-        state_budget=budget,
-        upper_bound=best,
-        wide_relaxation=not quick,
-        relaxations=not quick,
+    if found_g < best and not _same(found_g, best):
+        method, best = found_method, found_g
+    return best, method, lower
+
+
+def _dqn_label(rows: list[dict], seeds: int) -> str:
+    """The DQN line's name with how it was trained: its preset, and the demonstration if any."""
+    presets = sorted({r.get("preset") or "default" for r in rows})
+    text = (
+        "DQN + demonstrations (DQfD on auto's plan)" if presets == ["demo"] else f"DQN ({', '.join(presets)})"
     )
-    if found.method == "exact" and found.value < best and not _same(found.value, best):
-        method, best = "exact", found.value
-    return best, method, found.value
+    return f"{text}, median of {seeds} seeds" if seeds > 1 else text
 
 
 def _percent(ours: float, theirs: float) -> str:
@@ -458,22 +504,57 @@ def reproduce(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    specs = {
+        name: spec_from_dict(FIGURE_TABLE[name].spec(quick), source=f"planner reproduce {name}")
+        for name in figures
+    }
+    # The Fig. 5 bounds (exact searches and certified lower bounds, minutes in all) run in one
+    # process of their own beside the sweeps, started first: the figure waits for its own only.
+    family = [s.name for name in figures if name.startswith("fig5") for s in specs[name].scenarios]
+    executor, pool = _certifier(family, quick)
     seconds: dict[str, float] = {}
-    for name in figures:
-        figure = FIGURE_TABLE[name]
-        started = time.perf_counter()
-        spec = spec_from_dict(figure.spec(quick), source=f"planner reproduce {name}")
-        sweep_dir = out / "sweeps" / (f"{name}-quick" if quick else name)
-        resume = (sweep_dir / "sweep.db").exists()  # the sweep refuses one of other settings
-        if progress:
-            print(f"planner: {figure.title}", flush=True)
-        run_sweep(spec, sweep_dir, workers=workers, ray_address=ray_address, resume=resume, progress=progress)
-        rows = [r for r in read_results(sweep_dir) if r["status"] == "done"]
-        markdown = figure.render(rows, out, quick)
-        (out / f"{name}.md").write_text(f"## {figure.title}\n\n{markdown}")
-        seconds[name] = time.perf_counter() - started
+    try:
+        for name in figures:
+            figure = FIGURE_TABLE[name]
+            started = time.perf_counter()
+            sweep_dir = out / "sweeps" / (f"{name}-quick" if quick else name)
+            resume = (sweep_dir / "sweep.db").exists()  # the sweep refuses one of other settings
+            if progress:
+                print(f"planner: {figure.title}", flush=True)
+            run_sweep(
+                specs[name],
+                sweep_dir,
+                workers=workers,
+                ray_address=ray_address,
+                resume=resume,
+                progress=progress,
+            )
+            rows = [r for r in read_results(sweep_dir) if r["status"] == "done"]
+            if name.startswith("fig5"):
+                certified = {s.name: pool[s.name].result() for s in specs[name].scenarios}
+                markdown = figure.render(rows, out, quick, certified)
+            else:
+                markdown = figure.render(rows, out, quick)
+            (out / f"{name}.md").write_text(f"## {figure.title}\n\n{markdown}")
+            seconds[name] = time.perf_counter() - started
+    finally:
+        if executor is not None:
+            executor.shutdown(wait=False, cancel_futures=True)
     _write_index(out)
     return seconds
+
+
+def _certifier(scenarios: list[str], quick: bool) -> tuple:
+    """(the pool, {scenario: future}): `certify_instance` of every scenario in one spawned process."""
+    if not scenarios:
+        return None, {}
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    executor = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    return executor, {
+        name: executor.submit(certify_instance, name, quick) for name in dict.fromkeys(scenarios)
+    }
 
 
 def _write_index(out: Path) -> None:

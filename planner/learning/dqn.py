@@ -87,6 +87,20 @@ class DQNConfig:
     """stop as soon as the greedy G equals a proven optimum"""
     torch_threads: int = 1
     """CPU threads for torch (small networks run fastest on one)"""
+    demo: str = ""
+    """a demonstration kept whole beside the replay memory (DQfD): "" none, "auto" (`solve_auto`'s
+    plan in its deterministic budget) or the path of a plan JSON ([move, node] pairs)"""
+    demo_margin: float = 1.0
+    """l(a_E, a) of the large-margin loss J_E, in cost units: how far below every other feasible
+    action's Q the demonstrated action's must lie"""
+    demo_weight: float = 1.0
+    """weight of J_E next to the TD losses"""
+    demo_n_step: int = 0
+    """slots summed on the demonstration's transitions before bootstrapping (0: to the plan's end,
+    its exact cost-to-go)"""
+    demo_pretrain_steps: int = 0
+    """gradient steps on the demonstration alone before the first environment step (DQfD's
+    pre-training: the greedy policy starts near the plan, exploration then starts around it)"""
 
     def to_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -279,6 +293,84 @@ class NStepWindow:
         return first_obs, first_actions, total, last_obs, last_mask, done, discount
 
 
+@dataclass(frozen=True)
+class Demonstration:
+    """One plan's transitions (s, a_E, c, s', A(s'), done, gamma^k) and A(s), as tensors on a device.
+
+    Kept whole beside the replay memory and used in every gradient step (DQfD: Hester et al. 2018).
+    """
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    costs: torch.Tensor
+    next_obs: torch.Tensor
+    next_mask: torch.Tensor
+    dones: torch.Tensor
+    discounts: torch.Tensor
+    mask: torch.Tensor  # A(s): the feasible actions the margin is taken over
+
+
+def demonstration(
+    model: Model, actions: list[int], config: DQNConfig, device: torch.device | None = None
+) -> Demonstration:
+    """The plan's n-step transitions as the batched twin would give them, costs in cost units.
+
+    As in `BatchedAoIEnv` the episode ends at arrival at L_f, whose step also pays the tail cost;
+    the plan's actions after it are never taken. `demo_n_step` 0 sums to the end: the target of
+    each row is then the plan's own cost-to-go.
+    """
+    state, unit = model.initial_state(), cost_unit(model, config)
+    states, costs = [state], []
+    for action in actions:
+        state, cost = model.step(state, action)
+        arrived = model.arrived(state)
+        costs.append((cost + (model.tail_cost(state) if arrived else 0.0)) / unit)
+        states.append(state)
+        if arrived:
+            break
+    slots = len(costs)
+    n = config.demo_n_step or slots
+    rows: dict[str, list] = {
+        f: [] for f in ("obs", "costs", "next_obs", "next_mask", "dones", "discounts", "mask")
+    }
+    for k in range(slots):
+        end = min(k + n, slots)
+        rows["obs"].append(encode_observation(model, states[k]))
+        rows["mask"].append(model.action_mask(states[k]))
+        rows["costs"].append(sum(config.gamma**j * costs[k + j] for j in range(end - k)))
+        rows["next_obs"].append(encode_observation(model, states[end]))
+        rows["next_mask"].append(
+            model.action_mask(states[end]) if end < slots else np.ones(model.num_actions, bool)
+        )
+        rows["dones"].append(float(end == slots))
+        rows["discounts"].append(config.gamma ** (end - k))
+    device = device or default_device()
+    tensors = {name: torch.as_tensor(np.array(value), device=device) for name, value in rows.items()}
+    return Demonstration(
+        obs=tensors["obs"].float(),
+        actions=torch.as_tensor(actions[:slots], dtype=torch.int64, device=device),
+        costs=tensors["costs"].float(),
+        next_obs=tensors["next_obs"].float(),
+        next_mask=tensors["next_mask"].bool(),
+        dones=tensors["dones"].float(),
+        discounts=tensors["discounts"].float(),
+        mask=tensors["mask"].bool(),
+    )
+
+
+def large_margin_loss(
+    q: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor, margin: float
+) -> torch.Tensor:
+    """DQfD's J_E for costs: Q(s, a_E) - min over feasible a of [Q(s, a) - l(a_E, a)], meaned.
+
+    l is `margin` for a != a_E and 0 for a_E, so J_E >= 0, and it is 0 where a_E's cost-to-go lies
+    at least `margin` below every other feasible action's: the greedy argmin then takes a_E.
+    """
+    margins = torch.full_like(q, margin).scatter_(1, actions[:, None], 0.0)
+    best = (q - margins).masked_fill(~mask, torch.inf).min(dim=1).values
+    return (q.gather(1, actions[:, None]).squeeze(1) - best).mean()
+
+
 def default_device() -> torch.device:
     """CUDA when present, else the CPU."""
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -304,6 +396,7 @@ class Learner:
         self.cost_unit = cost_unit(model, config)
         self.window = NStepWindow(config.n_step, config.gamma, config.n_step_greedy_only)
         self.gradient_steps = 0
+        self.demo: Demonstration | None = None  # set by train() where config.demo names a plan
 
     def act(self, obs: torch.Tensor, mask: torch.Tensor, epsilon: float) -> tuple[torch.Tensor, torch.Tensor]:
         """epsilon-greedy over A(s(n)): a uniform feasible action with probability epsilon.
@@ -333,6 +426,8 @@ class Learner:
         td = td_target(self.online, self.target, costs, next_obs, next_mask, dones, discounts, c.double_dqn)
         q = self.online(obs).gather(1, actions[:, None]).squeeze(1)
         loss = nn.functional.smooth_l1_loss(q, td) if c.huber else nn.functional.mse_loss(q, td)
+        if self.demo is not None:
+            loss = loss + self.demo_loss()
         self.optimizer.zero_grad()
         loss.backward()
         if c.max_grad_norm > 0:
@@ -342,6 +437,28 @@ class Learner:
         if self.gradient_steps % c.target_update_interval == 0:
             self._update_target()
         return loss.detach()
+
+    def pretrain(self) -> None:
+        """DQfD's pre-training: `demo_pretrain_steps` gradient steps on the demonstration's losses."""
+        for _ in range(self.config.demo_pretrain_steps):
+            loss = self.demo_loss()
+            self.optimizer.zero_grad()
+            loss.backward()
+            if self.config.max_grad_norm > 0:
+                nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
+            self.optimizer.step()
+            self._update_target()
+
+    def demo_loss(self) -> torch.Tensor:
+        """DQfD's terms on the whole demonstration: its n-step TD loss plus demo_weight x J_E."""
+        c, d = self.config, self.demo
+        td = td_target(
+            self.online, self.target, d.costs, d.next_obs, d.next_mask, d.dones, d.discounts, c.double_dqn
+        )
+        q_all = self.online(d.obs)
+        q = q_all.gather(1, d.actions[:, None]).squeeze(1)
+        td_loss = nn.functional.smooth_l1_loss(q, td) if c.huber else nn.functional.mse_loss(q, td)
+        return td_loss + c.demo_weight * large_margin_loss(q_all, d.actions, d.mask, c.demo_margin)
 
     def _update_target(self) -> None:
         """Polyak averaging: target <- target + target_tau (online - target); 1 copies."""

@@ -14,6 +14,11 @@
   3-step targets that stop before exploring actions, soft target updates, Adam 3e-3. Per
   scenario: 10k environment steps per slot of tau (stopping early at a proven optimum), a replay
   memory of 1000 transitions per slot (at least 20k), and epsilon = min(0.5, 5 / tau).
+- `demo`: `default` learning from a demonstration too (DQfD, Hester et al. 2018, for costs): the
+  plan `solve_auto` finds in its deterministic budget, its transitions (with their exact
+  cost-to-go as targets) in every gradient step beside the replay batch, with the large-margin
+  loss J_E toward its actions, and 1000 gradient steps on it alone before the first environment
+  step. 250 environment steps per slot. The greedy network acts alone when evaluated.
 """
 
 from __future__ import annotations
@@ -81,7 +86,12 @@ DEFAULT_MIN_BUFFER = 20_000
 DEFAULT_EXPLORING_ACTIONS_PER_EPISODE = 5.0
 DEFAULT_MAX_EPSILON = 0.5
 
-TRAINING_PRESETS: dict[str, DQNConfig] = {"default": DEFAULT, "paper": PAPER}
+DEMO = replace(DEFAULT, demo="auto", demo_pretrain_steps=1_000)
+# The demo preset is short: the plan's margin loss brings the greedy policy to it in the first
+# thousands of steps (paper-3-e8: 1091 against the plan's 1085 after pre-training alone).
+DEMO_STEPS_PER_SLOT = 250
+
+TRAINING_PRESETS: dict[str, DQNConfig] = {"default": DEFAULT, "demo": DEMO, "paper": PAPER}
 
 
 def paper_steps(scenario: Scenario) -> tuple[int, int]:
@@ -103,9 +113,10 @@ def preset_config(name: str, scenario: Scenario) -> DQNConfig:
         total_steps, buffer_size = paper_steps(scenario)
         return replace(config, total_steps=total_steps, buffer_size=buffer_size)
     epsilon = min(DEFAULT_MAX_EPSILON, DEFAULT_EXPLORING_ACTIONS_PER_EPISODE / scenario.tau)
+    steps_per_slot = DEMO_STEPS_PER_SLOT if name == "demo" else DEFAULT_STEPS_PER_SLOT
     return replace(
         config,
-        total_steps=DEFAULT_STEPS_PER_SLOT * scenario.tau,
+        total_steps=steps_per_slot * scenario.tau,
         buffer_size=max(DEFAULT_MIN_BUFFER, DEFAULT_BUFFER_PER_SLOT * scenario.tau),
         epsilon_start=epsilon,
         epsilon_end=epsilon,

@@ -35,7 +35,7 @@ from planner.learning.checkpoint import (
     load_metadata,
     save_checkpoint,
 )
-from planner.learning.dqn import DQNConfig, Learner, greedy_episode
+from planner.learning.dqn import DQNConfig, Learner, demonstration, greedy_episode
 from planner.learning.presets import preset_config
 from planner.learning.train_args import add_train_arguments  # noqa: F401 (cmd_train's parser, for tests)
 from twin.batched import BatchedAoIEnv
@@ -106,6 +106,37 @@ def certified_bound(model: Model, bound: tuple[float | None, bool]) -> float | N
     return found.value
 
 
+def demo_plan(model: Model, source: str) -> tuple[list[int], float]:
+    """The demonstration's actions and G: "auto" (solve_auto's plan in its deterministic budget) or
+    a plan JSON: a list of [move, node] pairs, an object with "actions", or objects by scenario name
+    (benchmarks/results/best_plans.json), each holding such a list."""
+    if source == "auto":
+        from planner.search.auto import solve_auto_fixed
+
+        solution = solve_auto_fixed(model)
+        return list(solution.actions), solution.sum_aoi
+    import json
+
+    from planner.policies.simulate import ActionsFileError, parse_actions
+
+    path = Path(source)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise ActionsFileError(f"--demo {path}: cannot be read: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise ActionsFileError(f"--demo {path}: not valid JSON: {exc}") from None
+    name = model.scenario.name
+    if isinstance(data, dict) and name in data:
+        data = data[name]
+    if isinstance(data, dict) and "actions" in data:
+        data = data["actions"]
+    if isinstance(data, dict):
+        raise ActionsFileError(f"--demo {path}: no plan for {name} (expected 'actions' or a key {name!r})")
+    actions = model.complete(parse_actions(model, data, f"--demo {path}"))
+    return actions, model.sum_aoi(actions)
+
+
 def same_g(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=SAME_G_RTOL, abs_tol=SAME_G_RTOL)
 
@@ -143,12 +174,17 @@ class _Run:
         seed: int,
         out_dir: Path,
         bound: tuple[float | None, bool],
+        certify: bool = True,
     ):
         self.model, self.config, self.preset, self.seed = model, config, preset, seed
         self.out_dir = out_dir
         self.bound, self.bound_optimal = bound
-        self.lower_bound = certified_bound(model, bound)
+        self.lower_bound = certified_bound(model, bound) if certify else None
         self.learner = Learner(model, config, seed)
+        self.demo_sum_aoi: float | None = None
+        if config.demo:
+            actions, self.demo_sum_aoi = demo_plan(model, config.demo)
+            self.learner.demo = demonstration(model, actions, config, self.learner.device)
         self.env_steps = 0
         self.train_seconds = 0.0
         self.seconds_to_bound: float | None = None
@@ -173,6 +209,7 @@ class _Run:
             "bound": self.bound,
             "bound_optimal": self.bound_optimal,
             "lower_bound": self.lower_bound,
+            "demo_sum_aoi": self.demo_sum_aoi,
             "train_seconds": self.train_seconds,
             "seconds_to_bound": self.seconds_to_bound,
         }
@@ -273,13 +310,18 @@ def train(
     bound: tuple[float | None, bool] | None = None,
     rrd: str | Path | None = None,
     spawn: bool = False,
+    demo: str | None = None,
+    certify: bool = True,
 ) -> TrainResult:
     """Train a DQN on `scenario` for `steps` environment steps in all (default: the preset's).
 
     `config` replaces the preset's hyperparameters; `bound` is the best known (G, proven optimal),
     computed with the solver when None. With `resume`, the run in `out_dir` goes on from its last
     resumable checkpoint, with the hyperparameters it was started with. `rrd` (or `spawn`) records
-    the loss, the greedy G and epsilon of every evaluation on a rerun `step` timeline.
+    the loss, the greedy G and epsilon of every evaluation on a rerun `step` timeline. `demo`
+    ("auto" or a plan JSON) replaces the hyperparameters' demonstration (DQNConfig.demo). Without
+    `certify` the run records no certified lower bound (a sweep's trials: it can cost more than a
+    short run's training, paper-3-e8 46 s, and the figures certify each instance once).
     """
     scenario = load_scenario(scenario)
     model = Model(scenario)
@@ -290,10 +332,14 @@ def train(
         bound = bound or saved_bound
     else:
         config = resolve_config(preset, scenario, steps, config)
+    if demo is not None:
+        config = replace(config, demo=demo)
     torch.set_num_threads(config.torch_threads)
-    run = _Run(model, config, preset, seed, out, bound or best_known_bound(model))
+    run = _Run(model, config, preset, seed, out, bound or best_known_bound(model), certify)
     if resume:
         run.restore()
+    elif run.learner.demo is not None:
+        run.learner.pretrain()
     out.mkdir(parents=True, exist_ok=True)
     recorder = None
     if rrd is not None or spawn:
@@ -468,6 +514,7 @@ def cmd_train(args) -> int:
         progress=True,
         rrd=getattr(args, "rrd", None),
         spawn=getattr(args, "spawn", False),
+        demo=getattr(args, "demo", None),
     )
     bound = (
         "unknown"

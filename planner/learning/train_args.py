@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 # The names of planner.presets.TRAINING_PRESETS (tests/test_cli.py keeps the two in step).
-TRAINING_PRESET_NAMES = ("default", "paper")
+TRAINING_PRESET_NAMES = ("default", "demo", "paper")
 
 
 def add_train_arguments(parser) -> None:
@@ -18,8 +18,18 @@ def add_train_arguments(parser) -> None:
         "--preset",
         choices=TRAINING_PRESET_NAMES,
         default="default",
-        help="hyperparameters: 'default' (tuned to reach the optimum fastest) or "
+        help="hyperparameters: 'default' (tuned to reach the optimum fastest), 'demo' (default "
+        "plus the best plan auto finds as a demonstration, for the large instances of scenarios 3-5) or "
         "'paper' (the authors' settings)",
+    )
+    parser.add_argument(
+        "--demo",
+        default=None,
+        metavar="auto|PLAN.json",
+        help="learn from a demonstration as well (DQfD: its transitions in every gradient step, with a "
+        "large-margin loss toward its actions): 'auto' (the plan `planner solve --method auto` finds "
+        "in its deterministic budget) or a plan JSON of [move, node] pairs; the greedy network still "
+        "acts alone when evaluated",
     )
     parser.add_argument(
         "--steps",

@@ -256,3 +256,16 @@ def _finish(model, state, actions, name, candidates, started, optimal, reason) -
         reason += f" (candidates: {others})"
     solution = Solution(g, actions, name, optimal, time.perf_counter() - started, 0)
     return AutoSolution(solution, candidates, reason)
+
+
+_FIXED_BUDGET: dict[str, AutoSolution] = {}
+
+
+def solve_auto_fixed(model: Model) -> AutoSolution:
+    """`solve_auto(model, seconds=None)` from s(1), remembered per scenario content in this process:
+    the deterministic budget gives the same plan every time, so a sweep's bound job and the trials
+    that learn from its plan (`DQNConfig.demo = "auto"`) solve each scenario once per worker."""
+    key = model.scenario.content_hash()
+    if key not in _FIXED_BUDGET:
+        _FIXED_BUDGET[key] = solve_auto(model, seconds=None)
+    return _FIXED_BUDGET[key]

@@ -64,7 +64,7 @@ def _warm_up() -> None:
 
 def _run_bound(job: _BoundJob) -> dict:
     from planner.policies.baselines import DEFAULT_EXACT_TIME_LIMIT_S
-    from planner.search.auto import solve_auto
+    from planner.search.auto import solve_auto_fixed
     from planner.search.solver import solve_beam, solve_exact
     from twin.model import Model
 
@@ -72,7 +72,7 @@ def _run_bound(job: _BoundJob) -> dict:
     model = Model(_scenario_of(job))
     solved = {}
     if job.mode == "auto":  # a fixed state budget, not wall time: the same bound on every machine
-        solution = solve_auto(model, seconds=None).solution
+        solution = solve_auto_fixed(model).solution
         method = "exact" if solution.optimal else "auto"
         solved[method] = dataclasses.replace(solution, method=method)
     elif job.mode in SOLVER_POLICIES:
@@ -127,6 +127,7 @@ def _run_trial(trial: Trial) -> dict:
                 progress=False,
                 config=config,
                 bound=(bound_sum_aoi, bound_optimal),
+                certify=False,  # the figures certify each instance once, not each trial
             )
             if run.interrupted:  # Ctrl-C reached the worker: a partial run is no result
                 return {"status": "interrupted"}
