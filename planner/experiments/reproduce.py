@@ -27,21 +27,22 @@ from pathlib import Path
 
 FIGURES = ("fig3", "fig4", "fig5a", "fig5b", "fig5c")
 DEFAULT_OUT = Path("reproduce")
-# Scenarios 3-5 train the `demo` preset (DQfD on auto's plan, its own length: 250 steps per slot,
-# under a minute at tau = 100), 3 seeds: without the plan the default preset stays 6-52% above it
-# at 3000 steps per slot (issue 17, benchmarks/results/learner_gap.md).
+# Scenarios 3-5 train the `demo` preset (DQfD on auto's plan, its own length: 100 steps per slot,
+# seconds at tau = 100), 3 seeds: without the plan the default preset's shipped models stay 10-35%
+# above the best known plans at 3000 steps per slot (benchmarks/results/learner_gap.md).
 FIG5_PRESET = "demo"
 FIG5_SEEDS = 3
 # The bound of each instance: the exact optimum where the exact search, pruned by auto's plan,
 # proves it in FIG5_EXACT_SECONDS; it is tried only where it is known to end in minutes (tau <= 40,
 # or batteries of at most 4 quanta: paper-3-e4 proves in 92 s), elsewhere it runs out of memory
 # or time. Everywhere else: `certified_lower_bound`.
-FIG5_EXACT_SECONDS = 240.0
+FIG5_EXACT_SECONDS = 600.0
 FIG5_EXACT_MAX_SLOTS = 40
 FIG5_EXACT_MAX_BATTERY = 4
-# States the lower-bound search of each Fig. 5 instance expands (certified_lower_bound); the quick
-# run takes only the rank relaxation and a short search (the others cost minutes there).
-FIG5_BOUND_STATES = 2_000_000
+# States the lower-bound search of each Fig. 5 instance expands (certified_lower_bound: 2M took
+# 16-160 s an instance, 26 min in all, at load 1.5-6.7; 500k keeps the certifier beside the
+# sweep); the quick run takes only the rank relaxation and a short search.
+FIG5_BOUND_STATES = 500_000
 FIG5_BOUND_STATES_QUICK = 5_000
 RANDOM_EPISODES = 1_000
 QUICK = {"steps": 1_500, "random_episodes": 20, "seeds": 1}
@@ -538,8 +539,10 @@ def reproduce(
             (out / f"{name}.md").write_text(f"## {figure.title}\n\n{markdown}")
             seconds[name] = time.perf_counter() - started
     finally:
-        if executor is not None:
-            executor.shutdown(wait=False, cancel_futures=True)
+        if executor is not None:  # a stopped run leaves no certifier behind (it is rerun on resume)
+            for process in list(getattr(executor, "_processes", {}).values()):
+                process.terminate()
+            executor.shutdown(wait=True, cancel_futures=True)
     _write_index(out)
     return seconds
 

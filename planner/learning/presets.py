@@ -18,7 +18,7 @@
   plan `solve_auto` finds in its deterministic budget, its transitions (with their exact
   cost-to-go as targets) in every gradient step beside the replay batch, with the large-margin
   loss J_E toward its actions, and 1000 gradient steps on it alone before the first environment
-  step. 250 environment steps per slot. The greedy network acts alone when evaluated.
+  step. 100 environment steps per slot. The greedy network acts alone when evaluated.
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ DEFAULT_MAX_EPSILON = 0.5
 DEMO = replace(DEFAULT, demo="auto", demo_pretrain_steps=1_000)
 # The demo preset is short: the plan's margin loss brings the greedy policy to it in the first
 # thousands of steps (paper-3-e8: 1091 against the plan's 1085 after pre-training alone).
-DEMO_STEPS_PER_SLOT = 250
+DEMO_STEPS_PER_SLOT = 100
 
 TRAINING_PRESETS: dict[str, DQNConfig] = {"default": DEFAULT, "demo": DEMO, "paper": PAPER}
 

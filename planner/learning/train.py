@@ -108,8 +108,8 @@ def certified_bound(model: Model, bound: tuple[float | None, bool]) -> float | N
 
 def demo_plan(model: Model, source: str) -> tuple[list[int], float]:
     """The demonstration's actions and G: "auto" (solve_auto's plan in its deterministic budget) or
-    a plan JSON: a list of [move, node] pairs, an object with "actions", or objects by scenario name
-    (benchmarks/results/best_plans.json), each holding such a list."""
+    a plan JSON: a list of [move, node] pairs or of action integers, an object with "actions", or
+    objects by scenario name (benchmarks/results/best_plans.json), each holding such a list."""
     if source == "auto":
         from planner.search.auto import solve_auto_fixed
 
@@ -133,7 +133,15 @@ def demo_plan(model: Model, source: str) -> tuple[list[int], float]:
         data = data["actions"]
     if isinstance(data, dict):
         raise ActionsFileError(f"--demo {path}: no plan for {name} (expected 'actions' or a key {name!r})")
-    actions = model.complete(parse_actions(model, data, f"--demo {path}"))
+    where = f"--demo {path}"
+    if isinstance(data, list) and all(isinstance(a, int) and not isinstance(a, bool) for a in data):
+        bad = [a for a in data if not 0 <= a < model.num_actions]
+        if bad:
+            raise ActionsFileError(f"{where}: action {bad[0]} is not in 0..{model.num_actions - 1}")
+        actions = list(data)  # action integers (best_plans.json's "actions")
+    else:
+        actions = parse_actions(model, data, where)
+    actions = model.complete(actions)
     return actions, model.sum_aoi(actions)
 
 
