@@ -4,7 +4,8 @@ For each instance: the shipped model's greedy G against the best known plan's, t
 their actions differ, the network's Q there (in G units) of its greedy action and of the plan's
 action next to the true cost-to-go of each (the greedy policy's own rest, the plan's rest), and
 along the whole plan the cost-to-go the network predicts for the plan's action against the plan's
-true one (mean and largest relative error; at slot 1 that is the network's estimate of G itself).
+true one (at slot 1, relative: the network's estimate of the plan's G; the mean absolute error over
+the plan's slots, in percent of the plan's G; the share of slots where it is overestimated).
 
     python benchmarks/bench_learner_gap.py [--plans benchmarks/results/best_plans.json]
         [--scenarios paper-3-e1,...] [--models DIR]
@@ -88,13 +89,12 @@ def analyse(name: str, plans: dict, models: Path | None) -> dict:
             true_greedy=greedy_rest[first],
             true_plan=plan_rest[first],
         )
-    errors = []
+    errors = []  # predicted minus true cost-to-go of the plan's action, in G
     for k, state in enumerate(plan_states):
-        predicted = float(q_values(policy, model, state, unit)[plan_actions[k]])
-        errors.append((predicted - plan_rest[k]) / max(plan_rest[k], 1e-9))
-    row["q1_plan"] = errors[0]
-    row["mean_err"] = sum(abs(e) for e in errors) / len(errors)
-    row["max_err"] = max(errors, key=abs)
+        errors.append(float(q_values(policy, model, state, unit)[plan_actions[k]]) - plan_rest[k])
+    row["q1_plan"] = errors[0] / plan_rest[0]
+    row["mean_err"] = sum(abs(e) / plan_rest[0] for e in errors) / len(errors)
+    row["over"] = sum(e > 0 for e in errors) / len(errors)
     return row
 
 
@@ -116,8 +116,8 @@ def main() -> int:
         plans = {k: {**v, "_file": args.plans} for k, v in json.loads(args.plans.read_text()).items()}
     print(
         "| scenario | DQN G | best known G | DQN above | first slot that differs | Q(greedy) | Q(plan's) "
-        "| true rest greedy | true rest plan | Q error at slot 1 | mean abs Q error on the plan | "
-        "largest |"
+        "| true rest greedy | true rest plan | Q error at slot 1 | mean abs Q error on the plan (of G) | "
+        "slots overestimated |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.scenarios.split(","):
@@ -130,7 +130,7 @@ def main() -> int:
             cells += [str(r["first"])] + [
                 f"{r[k]:.1f}" for k in ("q_greedy", "q_plan", "true_greedy", "true_plan")
             ]
-        cells += [f"{100 * r['q1_plan']:+.1f}%", f"{100 * r['mean_err']:.1f}%", f"{100 * r['max_err']:+.1f}%"]
+        cells += [f"{100 * r['q1_plan']:+.1f}%", f"{100 * r['mean_err']:.1f}%", f"{100 * r['over']:.0f}%"]
         print("| " + " | ".join(cells) + " |", flush=True)
     return 0
 

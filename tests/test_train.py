@@ -185,7 +185,7 @@ def test_default_preset_scales_length_memory_and_exploration_with_the_horizon():
 
 
 def test_unknown_preset_is_refused():
-    with pytest.raises(ValueError, match="unknown training preset 'fast'; known: default, paper"):
+    with pytest.raises(ValueError, match="unknown training preset 'fast'; known: default, demo, paper"):
         preset_config("fast", PRESETS["paper-2"])
 
 
