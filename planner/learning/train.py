@@ -435,6 +435,10 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
         if new_metrics:
             metrics.writerow(METRICS_FIELDS)
         started = time.perf_counter() - run.train_seconds
+        if run.env_steps == 0 and learner.demo is not None:
+            # the pre-trained policy is a candidate: the first TD updates on its own episodes can
+            # leave the plan before the first evaluation (paper-4-tau40: 149.67, then 431.67)
+            run.evaluate()
         while run.env_steps < config.total_steps and not run.at_optimum() and not interrupt.is_set():
             epsilon = epsilon_at(config, run.env_steps)
             actions, explored = learner.act(obs, mask, epsilon)
