@@ -108,3 +108,13 @@ def test_cli_demo_file_that_is_missing_is_one_line_and_exit_2(capsys, tmp_path):
         capsys, "train", "paper-2", "--demo", str(tmp_path / "none.json"), "--out", str(tmp_path)
     )
     assert code == 2 and "none.json: cannot be read" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_sweep_grid_may_name_the_demonstration_and_refuses_an_empty_one():
+    from planner.experiments.sweep import SpecError, spec_from_dict
+
+    spec = {"name": "d", "scenarios": ["paper-2"], "seeds": 1, "policies": ["dqn"], "bound": "none"}
+    train_section = {"preset": "demo", "steps": 64, "grid": {"demo": ["plans.json", "auto"]}}
+    assert spec_from_dict({**spec, "train": train_section}).grid == (("demo", ("plans.json", "auto")),)
+    with pytest.raises(SpecError, match="'auto' or the path of a plan JSON"):
+        spec_from_dict({**spec, "train": {**train_section, "grid": {"demo": [""]}}})

@@ -36,7 +36,7 @@ _REQUIRED = ("scenarios", "seeds", "policies")
 _TRAIN_KEYS = ("preset", "steps", "steps_per_slot", "grid")
 # Grid values outside these ranges would fail (or learn nothing) inside a trial, after the start.
 _UNIT_INTERVAL_FIELDS = {"gamma", "epsilon_start", "epsilon_end", "exploration_fraction", "target_tau"}
-_NON_NEGATIVE_FIELDS = {"learning_starts", "max_grad_norm"}
+_NON_NEGATIVE_FIELDS = {"learning_starts", "max_grad_norm", "demo_n_step", "demo_pretrain_steps"}
 _NAME = re.compile(r"[A-Za-z0-9_.-]+")
 _FAMILY = re.compile(r"(?P<family>.+)-(?P<axis>[A-Za-z_]+)(?P<value>\d+)")
 
@@ -313,6 +313,10 @@ def _grid_value(check: _Checker, where: str, name: str, value: Any, default: Any
         ):
             raise check.fail(where, "a non-empty list of layer sizes (integers >= 1)", value)
         return list(value)
+    if name == "demo":  # "auto" or a plan JSON, read by the trial (relative to where the sweep runs)
+        if not isinstance(value, str) or not value:
+            raise check.fail(where, "'auto' or the path of a plan JSON", value)
+        return value
     if isinstance(default, str):  # a named choice, such as init
         from planner.learning.dqn import INIT_CHOICES
 
