@@ -346,7 +346,9 @@ def test_shipped_model_plays_the_exact_optimum(name, optimum):
 def test_shipped_models_are_small_files():
     sizes = {p.name: p.stat().st_size for p in SHIPPED_DIR.glob("*.pt")}
     assert {"paper-2.pt", "paper-4-tau100.pt"} <= set(sizes)
-    assert max(sizes.values()) < 64 * 1024
+    # the per-instance networks; the general planner's set network is larger but stays small
+    assert max(size for name, size in sizes.items() if name != "general.pt") < 64 * 1024
+    assert sizes["general.pt"] < 256 * 1024
 
 
 def test_scenario_without_a_shipped_model_is_refused_naming_the_shipped_ones():

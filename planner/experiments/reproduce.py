@@ -32,6 +32,10 @@ DEFAULT_OUT = Path("reproduce")
 # above the best known plans at 3000 steps per slot (benchmarks/results/learner_gap.md).
 FIG5_PRESET = "demo"
 FIG5_SEEDS = 3
+# The demonstration of each Fig. 5 instance: the repository's stored best plans (replayed, never
+# trusted: tests/test_best_plans.py), where auto's deterministic plan is 5-25% worse (paper-4-tau60
+# to tau100, paper-5-k4, paper-3-e16..e128); auto's plan where the file is not there.
+BEST_PLANS = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "best_plans.json"
 # The bound of each instance: the exact optimum where the exact search, pruned by auto's plan,
 # proves it in FIG5_EXACT_SECONDS; it is tried only where it is known to end in minutes (tau <= 40,
 # or batteries of at most 4 quanta: paper-3-e4 proves in 92 s), elsewhere it runs out of memory
@@ -97,7 +101,7 @@ def _family(name: str, family: str, quick_members: list[str]) -> Callable[[bool]
             "policies": ["dqn", "distance", "random"],
             "episodes": {"random": episodes},
             "bound": "auto",
-            "train": {"preset": "default", "steps": QUICK["steps"]} if quick else {"preset": FIG5_PRESET},
+            "train": {"preset": "default", "steps": QUICK["steps"]} if quick else _fig5_train(),
         }
 
     return spec
@@ -112,6 +116,26 @@ def _train(quick: bool, steps_per_slot: int | None) -> dict:
     return {"preset": "default", "steps_per_slot": steps_per_slot}
 
 
+def _fig5_train() -> dict:
+    """The demo preset, learning from the stored best plan where the repository has the file."""
+    if BEST_PLANS.exists():
+        return {"preset": FIG5_PRESET, "grid": {"demo": [str(BEST_PLANS)]}}
+    return {"preset": FIG5_PRESET}
+
+
+def stored_plan(model) -> tuple[list[int], float] | None:
+    """The stored best plan of `model`'s scenario and its G replayed in the twin, or None."""
+    if not BEST_PLANS.exists():
+        return None
+    import json
+
+    entry = json.loads(BEST_PLANS.read_text(encoding="utf-8")).get(model.scenario.name)
+    if entry is None:
+        return None
+    actions = model.complete(list(entry["actions"]))
+    return actions, model.sum_aoi(actions)
+
+
 def certify_instance(name: str, quick: bool) -> tuple[float, str, float]:
     """(best G found here, its method, the bound) of one Fig. 5 instance, for the figures' two lines:
     auto's plan in its deterministic budget, then the exact optimum where it is proven within
@@ -119,14 +143,18 @@ def certify_instance(name: str, quick: bool) -> tuple[float, str, float]:
     by auto's G. Run in a process of its own beside the sweep (`reproduce`)."""
     from planner.search.auto import solve_auto_fixed
     from planner.search.lower_bound import certified_lower_bound
-    from planner.search.solver import SolverTimeout, solve_exact
+    from planner.search.solver import Solution, SolverTimeout, solve_exact
     from twin.model import Model
     from twin.scenario import load_scenario
 
     model = Model(load_scenario(name))
-    planned = solve_auto_fixed(model).solution
-    if planned.optimal:
-        return planned.sum_aoi, "exact", planned.sum_aoi
+    stored = None if quick else stored_plan(model)
+    if stored is not None:  # its G prunes the searches below; auto's deterministic plan costs minutes
+        planned = Solution(stored[1], stored[0], "stored best plan", False, 0.0, 0)
+    else:
+        planned = solve_auto_fixed(model).solution
+        if planned.optimal:
+            return planned.sum_aoi, "exact", planned.sum_aoi
     scenario = model.scenario
     if not quick and (
         scenario.tau <= FIG5_EXACT_MAX_SLOTS
@@ -146,7 +174,7 @@ def certify_instance(name: str, quick: bool) -> tuple[float, str, float]:
     )
     if found.method == "exact":
         return found.value, "exact", found.value
-    return planned.sum_aoi, "auto", found.value
+    return planned.sum_aoi, planned.method if stored is not None else "auto", found.value
 
 
 # --- rendering --------------------------------------------------------------------------------

@@ -131,12 +131,16 @@ def copy_checkpoint(source: str | Path, destination: str | Path) -> Path:
     return destination
 
 
+# planner/models/general.pt is the general planner's (`--policy general`), never a scenario's DQN.
+GENERAL_MODEL_STEM = "general"
+
+
 def shipped_path(scenario_name: str) -> Path:
     """planner/models/SCENARIO.pt, or a CheckpointError listing the scenarios that have one."""
     path = SHIPPED_DIR / f"{scenario_name}.pt"
-    if path.exists():
+    if path.exists() and scenario_name != GENERAL_MODEL_STEM:
         return path
-    shipped = sorted(p.stem for p in SHIPPED_DIR.glob("*.pt"))
+    shipped = sorted(p.stem for p in SHIPPED_DIR.glob("*.pt") if p.stem != GENERAL_MODEL_STEM)
     raise CheckpointError(
         f"no shipped DQN model for scenario {scenario_name!r} (shipped: "
         f"{', '.join(shipped) or 'none'}); train one with `planner train "

@@ -86,7 +86,10 @@ DEFAULT_MIN_BUFFER = 20_000
 DEFAULT_EXPLORING_ACTIONS_PER_EPISODE = 5.0
 DEFAULT_MAX_EPSILON = 0.5
 
-DEMO = replace(DEFAULT, demo="auto", demo_pretrain_steps=1_000)
+# 4000 pre-training steps: at 1000 the greedy network left the plan on paper-3-e2 (G 3775 against
+# the plan's 1755.67); at 4000 it follows the plan exactly on e2, e16, e32, paper-4-tau90, tau100
+# and paper-5-k4 (5-6 s on one core), and at 8000 too.
+DEMO = replace(DEFAULT, demo="auto", demo_pretrain_steps=4_000)
 # The demo preset is short: the plan's margin loss brings the greedy policy to it in the first
 # thousands of steps (paper-3-e8: 1091 against the plan's 1085 after pre-training alone).
 DEMO_STEPS_PER_SLOT = 100
