@@ -75,6 +75,26 @@ def test_pretraining_on_the_demonstration_makes_the_greedy_policy_follow_it():
     assert greedy[: len(learner.demo.actions)] == learner.demo.actions.tolist()
 
 
+def test_pretraining_stops_once_the_greedy_policy_plays_the_demonstration():
+    from planner.learning.dqn import PRETRAIN_CHECK_STEPS, greedy_episode
+
+    model, actions = paper_2_plan()
+    config = replace(DQNConfig(), demo="x", demo_pretrain_steps=6 * PRETRAIN_CHECK_STEPS)
+    learner = Learner(model, config, seed=0, device=torch.device("cpu"))
+    learner.demo = demonstration(model, actions, config, learner.device)
+    checks = []
+
+    def follows() -> bool:
+        checks.append(greedy_episode(learner.online, model)[0])
+        return checks[-1] == 82.0
+
+    taken = learner.pretrain(follows)
+    # it stopped at the first check that saw the plan's G, well before the cap
+    assert taken == len(checks) * PRETRAIN_CHECK_STEPS < config.demo_pretrain_steps
+    assert checks[-1] == 82.0 and all(g > 82.0 for g in checks[:-1])
+    assert learner.pretrain(lambda: False) == config.demo_pretrain_steps  # never follows: the cap
+
+
 def test_demo_plan_reads_pairs_integers_and_plans_by_scenario_name(tmp_path):
     model, actions = paper_2_plan()
     pairs, ints, by_name = (tmp_path / f"{n}.json" for n in ("pairs", "ints", "by_name"))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 from collections import deque
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -28,6 +29,8 @@ from twin.model import Model, State
 from twin.scenario import Scenario, load_scenario
 
 INIT_CHOICES = ("torch", "tf_agents")
+# Pre-training steps between checks that the greedy policy plays the demonstration (one episode).
+PRETRAIN_CHECK_STEPS = 500
 """DQNConfig.init: torch's nn.Linear default, or TF-Agents' QNetwork's (the authors' learner)"""
 
 
@@ -519,9 +522,13 @@ class Learner:
             self._update_target()
         return loss.detach()
 
-    def pretrain(self) -> None:
-        """DQfD's pre-training: `demo_pretrain_steps` gradient steps on the demonstration's losses."""
-        for _ in range(self.config.demo_pretrain_steps):
+    def pretrain(self, follows: Callable[[], bool] | None = None) -> int:
+        """DQfD's pre-training: up to `demo_pretrain_steps` gradient steps on the demonstration's
+        losses, stopping early once `follows()` (checked every PRETRAIN_CHECK_STEPS) says the greedy
+        policy plays the demonstration. Returns the steps taken."""
+        for step in range(self.config.demo_pretrain_steps):
+            if follows is not None and step % PRETRAIN_CHECK_STEPS == 0 and step > 0 and follows():
+                return step
             loss = self.demo_loss()
             self.optimizer.zero_grad()
             loss.backward()
@@ -529,6 +536,7 @@ class Learner:
                 nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
             self.optimizer.step()
             self._update_target()
+        return self.config.demo_pretrain_steps
 
     def demo_loss(self) -> torch.Tensor:
         """DQfD's terms on the whole demonstration: its n-step TD loss plus demo_weight x J_E."""

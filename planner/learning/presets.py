@@ -86,10 +86,11 @@ DEFAULT_MIN_BUFFER = 20_000
 DEFAULT_EXPLORING_ACTIONS_PER_EPISODE = 5.0
 DEFAULT_MAX_EPSILON = 0.5
 
-# 4000 pre-training steps: at 1000 the greedy network left the plan on paper-3-e2 (G 3775 against
-# the plan's 1755.67); at 4000 it follows the plan exactly on e2, e16, e32, paper-4-tau90, tau100
-# and paper-5-k4 (5-6 s on one core), and at 8000 too.
-DEMO = replace(DEFAULT, demo="auto", demo_pretrain_steps=4_000)
+# Pre-training until the greedy policy plays the demonstration, checked every 500 steps, at most
+# 16000: at a fixed 1000 it left the plan on paper-3-e2 (G 3775 against the plan's 1755.67); 4000
+# followed it on e2, e16, e32, paper-4-tau90, tau100 and paper-5-k4 (5-6 s on one core) but not on
+# 2 of 3 seeds of paper-3-e256 (416.67 and 481.67 against 406.33).
+DEMO = replace(DEFAULT, demo="auto", demo_pretrain_steps=16_000)
 # The demo preset is short: the plan's margin loss brings the greedy policy to it in the first
 # thousands of steps (paper-3-e8: 1091 against the plan's 1085 after pre-training alone).
 DEMO_STEPS_PER_SLOT = 100

@@ -355,7 +355,13 @@ def train(
     if resume:
         run.restore()
     elif run.learner.demo is not None:
-        run.learner.pretrain()
+        demo_g = run.demo_sum_aoi
+
+        def follows() -> bool:  # the greedy policy's G is the demonstration's (or better)
+            sum_aoi, _ = greedy_episode(run.learner.online, model)
+            return demo_g is not None and (sum_aoi <= demo_g or same_g(sum_aoi, demo_g))
+
+        run.learner.pretrain(follows)
     out.mkdir(parents=True, exist_ok=True)
     recorder = None
     if rrd is not None or spawn:
