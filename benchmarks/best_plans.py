@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner.cli.commands import auto_policy  # noqa: E402
+from planner.search.auto import solve_auto  # noqa: E402
 from planner.search.bounds import LowerBound, cost_units  # noqa: E402
 from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
@@ -56,8 +57,8 @@ def offer(
     old = plans.get(name)
     better = (
         old is None
-        or g < old["sum_aoi"] - 1e-9
-        or (optimal and not old["optimal"] and g <= old["sum_aoi"] + 1e-9)
+        or g < old["sum_aoi"] - 1e-6  # the stored G is rounded to 6 decimals: a tie is no gain
+        or (optimal and not old["optimal"] and g <= old["sum_aoi"] + 1e-6)
     )
     if better:
         plans[name] = {
@@ -96,6 +97,25 @@ def warm_start(plans: dict[str, dict]) -> None:
             )
 
 
+def restarts(
+    model: Model, plan: list[int], seconds: float, deviations: int = 2
+) -> list[tuple[list[int], str]]:
+    """Plans that leave `plan` at a quarter and at half of tau by one of its first `deviations`
+    other feasible actions, `solve_auto` (`seconds`) planning the rest: a perturbation that found
+    paper-4-tau90 531 and tau60 292.33 below the stored 545.33 and 295.67 (bench_off_plan.py)."""
+    found = []
+    for k in (model.tau // 4, model.tau // 2):
+        state = model.initial_state()
+        for action in plan[: k - 1]:
+            state, _ = model.step(state, action)
+        others = [a for a in model.feasible_actions(state) if a != plan[k - 1]][:deviations]
+        for action in others:
+            after, _ = model.step(state, action)
+            rest = solve_auto(model, after, seconds=seconds).actions
+            found.append((plan[: k - 1] + [action] + rest, f"restart at slot {k} + auto {seconds:g} s"))
+    return found
+
+
 def save(plans: dict[str, dict], path: Path = BEST_PLANS) -> None:
     ordered = {name: plans[name] for name in INSTANCES if name in plans}
     path.write_text(json.dumps(ordered, indent=1) + "\n")
@@ -108,11 +128,25 @@ def main() -> None:
     parser.add_argument("--exact", action="store_true", help="also the unbudgeted exact search")
     parser.add_argument("--exact-seconds", type=float, default=300.0)
     parser.add_argument("--node-beam", type=int, default=0, help="also the per-node beam of this width")
+    parser.add_argument(
+        "--restarts",
+        type=float,
+        default=0.0,
+        help="only restarts from the stored plan (see `restarts`), auto with this many seconds each",
+    )
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
     plans = load_best_plans()
     for name in args.only or INSTANCES:
         model = Model(load_scenario(name))
+        if args.restarts:
+            started = time.perf_counter()
+            stored = model.complete(list(plans[name]["actions"]))
+            for actions, method in restarts(model, stored, args.restarts):
+                kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
+                print(f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} {'kept' * kept}", flush=True)
+            save(plans)
+            continue
         started = time.perf_counter()
         policy = auto_policy(model, args.plan_seconds)
         policy.reset(model)

@@ -468,16 +468,20 @@ def _best_and_lower_bound(group: list[dict], certified: tuple[float, str, float]
     for policy in ("dqn", "distance"):
         plans[policy] = min(min(r["sum_aoi"][policy] for r in group), plans.get(policy, math.inf))
     method, best = min(plans.items(), key=lambda kv: kv[1])
-    if found_g < best and not _same(found_g, best):
-        method, best = found_method, found_g
+    if found_g < best or _same(found_g, best):  # a tie credits the certifier's plan: the DQN learned it
+        method, best = found_method, min(found_g, best)
     return best, method, lower
 
 
 def _dqn_label(rows: list[dict], seeds: int) -> str:
     """The DQN line's name with how it was trained: its preset, and the demonstration if any."""
     presets = sorted({r.get("preset") or "default" for r in rows})
+    demos = {(r.get("hyperparameters") or {}).get("demo", "auto") for r in rows}
+    source = (
+        "auto's plan" if demos == {"auto"} else "the stored best plans" if "auto" not in demos else "plans"
+    )
     text = (
-        "DQN + demonstrations (DQfD on auto's plan)" if presets == ["demo"] else f"DQN ({', '.join(presets)})"
+        f"DQN + demonstrations (DQfD on {source})" if presets == ["demo"] else f"DQN ({', '.join(presets)})"
     )
     return f"{text}, median of {seeds} seeds" if seeds > 1 else text
 
