@@ -27,9 +27,10 @@ from pathlib import Path
 
 FIGURES = ("fig3", "fig4", "fig5a", "fig5b", "fig5c")
 DEFAULT_OUT = Path("reproduce")
-# Scenarios 3-5 train the `demo` preset (DQfD on the stored best plan, BEST_PLANS below; its own length: 100 steps per slot,
-# seconds at tau = 100), 3 seeds: without the plan the default preset's shipped models stay 10-35%
-# above the best known plans at 3000 steps per slot (benchmarks/results/learner_gap.md).
+# Scenarios 3-5 train the `demo` preset (DQfD on the stored best plan, BEST_PLANS below; its own
+# length: 100 steps per slot, seconds at tau = 100), 3 seeds: without the plan the default preset's
+# shipped models stay 10-35% above the best known plans at 3000 steps per slot
+# (benchmarks/results/learner_gap.md).
 FIG5_PRESET = "demo"
 FIG5_SEEDS = 3
 # The demonstration of each Fig. 5 instance: the repository's stored best plans (replayed, never

@@ -17,8 +17,9 @@
 - `demo`: `default` learning from a demonstration too (DQfD, Hester et al. 2018, for costs): the
   plan `solve_auto` finds in its deterministic budget, its transitions (with their exact
   cost-to-go as targets) in every gradient step beside the replay batch, with the large-margin
-  loss J_E toward its actions, and gradient steps on it alone (until the greedy network plays it, at most 16000) before the first environment
-  step. 100 environment steps per slot. The greedy network acts alone when evaluated.
+  loss J_E toward its actions, and gradient steps on it alone (until the greedy network plays it,
+  at most 16000) before the first environment step. 100 environment steps per slot. The greedy
+  network acts alone when evaluated.
 """
 
 from __future__ import annotations
