@@ -56,17 +56,24 @@ def resolve(path: str | Path) -> Path:
     return path.with_suffix(".pt")
 
 
-def load_metadata(path: str | Path) -> dict:
-    path = resolve(path)
-    meta_file = metadata_path(path)
+def read_metadata(meta_file: Path, form: str, what: str, kind: str) -> dict:
+    """The JSON object of `meta_file` whose "format" is `form`, or a one-line CheckpointError
+    (`what`: the metadata's name in the messages, `kind`: the checkpoint's)."""
     try:
         metadata = json.loads(meta_file.read_text())
     except FileNotFoundError:
-        raise CheckpointError(f"{meta_file}: no such checkpoint metadata file") from None
+        raise CheckpointError(f"{meta_file}: no such {what} metadata file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{meta_file}: not readable checkpoint metadata ({exc})") from None
-    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
-        raise CheckpointError(f"{meta_file}: not a DQN checkpoint of this planner")
+        raise CheckpointError(f"{meta_file}: not readable {what} metadata ({exc})") from None
+    if not isinstance(metadata, dict) or metadata.get("format") != form:
+        raise CheckpointError(f"{meta_file}: not a {kind} of this planner")
+    return metadata
+
+
+def load_metadata(path: str | Path) -> dict:
+    path = resolve(path)
+    meta_file = metadata_path(path)
+    metadata = read_metadata(meta_file, FORMAT, "checkpoint", "DQN checkpoint")
     if metadata.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(
             f"{meta_file}: checkpoint format version "

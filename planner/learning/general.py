@@ -24,7 +24,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from planner.learning.checkpoint import SHIPPED_DIR, CheckpointError, _replace_atomically, load_tensors
+from planner.learning.checkpoint import (
+    SHIPPED_DIR,
+    CheckpointError,
+    _replace_atomically,
+    load_tensors,
+    metadata_path,
+    read_metadata,
+)
 from twin.model import IDLE, MOVES, Model, State
 
 # Bump on any change of `encode_state`'s features: a checkpoint of another version is refused.
@@ -287,10 +294,6 @@ class GeneralPolicy:
         return greedy_general_action(self.network, self._encoder, state)
 
 
-def metadata_file(path: Path) -> Path:
-    return Path(path).with_suffix(".json")
-
-
 def save_general(path: str | Path, network: GeneralNetwork, metadata: dict) -> Path:
     """`path` (.pt: the weights alone) and its .json metadata, each written atomically."""
     path = Path(path).with_suffix(".pt")
@@ -303,22 +306,15 @@ def save_general(path: str | Path, network: GeneralNetwork, metadata: dict) -> P
     }
     state = {k: v.detach().cpu().clone() for k, v in network.state_dict().items()}
     _replace_atomically(path, lambda p: torch.save(state, p))
-    _replace_atomically(metadata_file(path), lambda p: p.write_text(json.dumps(body, indent=2) + "\n"))
+    _replace_atomically(metadata_path(path), lambda p: p.write_text(json.dumps(body, indent=2) + "\n"))
     return path
 
 
 def load_general(path: str | Path) -> tuple[GeneralNetwork, dict]:
     """(network, metadata) of a general checkpoint; a one-line CheckpointError when unusable."""
     path = Path(path).with_suffix(".pt")
-    meta_path = metadata_file(path)
-    try:
-        metadata = json.loads(meta_path.read_text())
-    except FileNotFoundError:
-        raise CheckpointError(f"{meta_path}: no such general-model metadata file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{meta_path}: not readable metadata ({exc})") from None
-    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
-        raise CheckpointError(f"{meta_path}: not a general-model checkpoint of this planner")
+    meta_path = metadata_path(path)
+    metadata = read_metadata(meta_path, FORMAT, "general-model", "general-model checkpoint")
     if metadata.get("encoding_version") != ENCODING_VERSION:
         raise CheckpointError(
             f"{meta_path}: trained on state encoding version {metadata.get('encoding_version')}, this "
