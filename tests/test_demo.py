@@ -138,3 +138,10 @@ def test_a_sweep_grid_may_name_the_demonstration_and_refuses_an_empty_one():
     assert spec_from_dict({**spec, "train": train_section}).grid == (("demo", ("plans.json", "auto")),)
     with pytest.raises(SpecError, match="'auto' or the path of a plan JSON"):
         spec_from_dict({**spec, "train": {**train_section, "grid": {"demo": [""]}}})
+
+
+def test_cli_demo_file_that_is_not_text_is_one_line_and_exit_2(capsys, tmp_path):
+    binary = tmp_path / "plan.json"
+    binary.write_bytes(b"\xff\xfe\x00\x01 not a plan")
+    code, _, err = run(capsys, "train", "paper-2", "--demo", str(binary), "--out", str(tmp_path))
+    assert code == 2 and "plan.json: not a text file" in err and len(err.strip().splitlines()) == 1

@@ -120,17 +120,10 @@ def demo_plan(model: Model, source: str) -> tuple[list[int], float]:
 
         solution = solve_auto_fixed(model)
         return list(solution.actions), solution.sum_aoi
-    import json
-
-    from planner.policies.simulate import ActionsFileError, parse_actions
+    from planner.policies.simulate import ActionsFileError, parse_actions, read_json_file
 
     path = Path(source)
-    try:
-        data = json.loads(path.read_text())
-    except OSError as exc:
-        raise ActionsFileError(f"--demo {path}: cannot be read: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise ActionsFileError(f"--demo {path}: not valid JSON: {exc}") from None
+    data = read_json_file(path, f"--demo {path}")
     name = model.scenario.name
     if isinstance(data, dict) and name in data:
         data = data[name]

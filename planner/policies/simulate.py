@@ -60,15 +60,21 @@ def parse_actions(model: Model, pairs: object, source: str = "<actions>") -> lis
     return actions
 
 
+def read_json_file(path: Path, where: str):
+    """The JSON in `path`, or one ActionsFileError line starting with `where`."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ActionsFileError(f"{where}: cannot be read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ActionsFileError(f"{where}: not a text file (not UTF-8)") from None
+    except json.JSONDecodeError as exc:
+        raise ActionsFileError(f"{where}: not valid JSON: {exc}") from None
+
+
 def read_actions_file(model: Model, path: str | Path) -> list[int]:
     path = Path(path)
-    try:
-        pairs = json.loads(path.read_text())
-    except OSError as exc:
-        raise ActionsFileError(f"{path}: cannot be read: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise ActionsFileError(f"{path}: not valid JSON: {exc}") from None
-    return parse_actions(model, pairs, str(path))
+    return parse_actions(model, read_json_file(path, str(path)), str(path))
 
 
 def simulate(model: Model, actions: list[int], state: State | None = None) -> Trace:
