@@ -40,6 +40,16 @@ def _check(deadline: float | None) -> None:
         raise _Expired
 
 
+def best_next(model: Model, value: np.ndarray, slot: int) -> np.ndarray:
+    """Per cell, the least of `value` over the cells its feasible moves of `slot` reach (`value`'s
+    row `num_cells` is the sentinel an infeasible move points to)."""
+    neighbours = np.where(model.move_feasible[slot], model.next_cell, model.num_cells)
+    nearest = value[neighbours[:, 0]]
+    for v in range(1, len(MOVES)):
+        np.minimum(nearest, value[neighbours[:, v]], out=nearest)
+    return nearest
+
+
 def cost_units(model: Model) -> tuple[tuple, float, bool]:
     """(per-node weights in cost units, G per cost unit, integral): integers when lambda_m are rationals."""
     fractions = [Fraction(w).limit_denominator(1_000_000) for w in model.weights]
@@ -279,10 +289,7 @@ class _RelaxedProblem:
         tables = []
         for slot in range(model.tau, first_slot - 1, -1):
             _check(deadline)
-            neighbours = np.where(model.move_feasible[slot], model.next_cell, cells)
-            nearest = value[neighbours[:, 0]]
-            for v in range(1, len(MOVES)):
-                np.minimum(nearest, value[neighbours[:, v]], out=nearest)
+            nearest = best_next(model, value, slot)
             best = np.take(nearest, self.next_index[0], axis=1)
             for w in range(1, len(self.caps) + 1):
                 sent = np.take(nearest, self.next_index[w], axis=1)

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.search.bounds import _check
-from twin.model import MOVES, Model
+from planner.search.bounds import _check, best_next
+from twin.model import Model
 
 # Largest one-slot table of one node (cells x A_max x (e_max + 1)) the relaxation is built for:
 # about 2 s per node for the paper's tau = 100 at this size, on one core.
@@ -75,10 +75,7 @@ class NodeBound:
         tables = []
         for slot in range(model.tau, first_slot - 1, -1):
             _check(deadline)
-            neighbours = np.where(model.move_feasible[slot], model.next_cell, cells)
-            nearest = value[neighbours[:, 0]]
-            for v in range(1, len(MOVES)):
-                np.minimum(nearest, value[neighbours[:, v]], out=nearest)
+            nearest = best_next(model, value, slot)
             best = nearest[:, aged, :]
             sent = np.where(can_send, nearest[:, 0, :][rows, after], inf)
             np.minimum(best, sent[:, None, :], out=best)
