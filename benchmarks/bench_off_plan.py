@@ -26,8 +26,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner.learning.dqn import DQNPolicy, load_shipped  # noqa: E402
+from planner.policies.auto import play_from  # noqa: E402
 from planner.policies.baselines import make_policy  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
+from planner.search.solver import _sum_aoi_from  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import PRESETS, load_scenario  # noqa: E402
 
@@ -35,12 +37,8 @@ DEFAULT_PLANS = Path(__file__).resolve().parent / "results" / "best_plans.json"
 
 
 def rollout(model: Model, state, policy) -> float:
-    """G of the rest of the episode from `state` with `policy` (its reset at the episode's start)."""
-    g = 0.0
-    while not model.done(state):
-        state, cost = model.step(state, policy.act(state))
-        g += cost
-    return g
+    """G of the rest of the episode from `state` with `policy` (reset there)."""
+    return _sum_aoi_from(model, state, play_from(model, policy, state))
 
 
 def off_plan_row(name: str, plan: list[int], policy: DQNPolicy, plan_seconds: float) -> list[list]:
@@ -57,9 +55,7 @@ def off_plan_row(name: str, plan: list[int], policy: DQNPolicy, plan_seconds: fl
             continue
         state, cost = model.step(state, deviation)
         g += cost
-        policy.reset(model, 0)
         distance = make_policy("distance")
-        distance.reset(model, 0)
         replanned = solve_auto(model, state, seconds=plan_seconds)  # its G: the slots from `state` on
         rows.append(
             [
