@@ -32,6 +32,7 @@ from planner.learning.checkpoint import (
     metadata_path,
     read_metadata,
 )
+from planner.learning.general_numpy import NumpyGeneralNetwork
 from twin.model import IDLE, MOVES, Model, State
 
 # Bump on any change of `encode_state`'s features: a checkpoint of another version is refused.
@@ -250,14 +251,21 @@ def greedy_general_action(network: GeneralNetwork, encoder: StateEncoder, state:
     return int(np.where(model.action_mask(state), scores, np.inf).argmin())
 
 
+def fast_general_action(forward: NumpyGeneralNetwork, encoder: StateEncoder, state: State) -> int:
+    """`greedy_general_action` through the numpy forward of the network (the same scores)."""
+    scores = forward(*encoder.encode(state)).reshape(-1)
+    return int(np.where(encoder.model.action_mask(state), scores, np.inf).argmin())
+
+
 def general_episode(network: GeneralNetwork, model: Model) -> tuple[float, list[int]]:
     """One greedy episode in the twin: (G, its tau actions)."""
     encoder = StateEncoder(model)
+    forward = NumpyGeneralNetwork(network)  # the weights as they are now
     state = model.initial_state()
     states, actions = [state], []
     while not model.done(state):
         action = (
-            greedy_general_action(network, encoder, state)
+            fast_general_action(forward, encoder, state)
             if not model.arrived(state)
             else model.encode_action("I", 0)
         )
@@ -275,6 +283,7 @@ class GeneralPolicy:
     def __init__(self, network: GeneralNetwork, metadata: dict):
         self.network = network.eval()
         self.metadata = metadata
+        self._forward = NumpyGeneralNetwork(self.network)  # a decision in a fraction of torch's time
         self._encoder: StateEncoder | None = None
 
     @classmethod
@@ -291,7 +300,7 @@ class GeneralPolicy:
         model = self._encoder.model
         if model.arrived(state):
             return model.encode_action("I", 0)
-        return greedy_general_action(self.network, self._encoder, state)
+        return fast_general_action(self._forward, self._encoder, state)
 
 
 def save_general(path: str | Path, network: GeneralNetwork, metadata: dict) -> Path:

@@ -1,0 +1,149 @@
+"""The general network's forward pass for one state in numpy: the fast path of every decision.
+
+At batch 1 on a small network torch's fixed cost per operation dominates (0.35 ms a forward of the
+shipped width-32 model, most of a decision); the same arithmetic in numpy on float64 copies of the
+parameters costs a fraction of it. `NumpyGeneralNetwork` reads the sizes from the module it is given
+(width, heads, layers, feature counts: whatever `GeneralConfig` says), and refuses in one line a
+module it does not know how to run; tests/test_general_numpy.py checks its scores against the torch
+forward on generated states, so a change of the network that this file does not follow fails there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from torch import nn
+
+
+def _array(tensor) -> np.ndarray:
+    return tensor.detach().cpu().numpy().astype(np.float64)
+
+
+class _Linear:
+    """y = x W^T + b, W^T stored contiguous."""
+
+    def __init__(self, layer: nn.Linear):
+        self.weight_t = np.ascontiguousarray(_array(layer.weight).T)
+        self.bias = None if layer.bias is None else _array(layer.bias)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        y = x @ self.weight_t
+        return y if self.bias is None else y + self.bias
+
+
+def _relu(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 0.0)
+
+
+def _sequence(module: nn.Module) -> list:
+    """An nn.Sequential of Linear and ReLU (or a lone Linear) as a list of numpy callables."""
+    parts = list(module) if isinstance(module, nn.Sequential) else [module]
+    steps = []
+    for part in parts:
+        if isinstance(part, nn.Linear):
+            steps.append(_Linear(part))
+        elif isinstance(part, nn.ReLU):
+            steps.append(_relu)
+        else:
+            raise TypeError(f"the numpy forward has no {type(part).__name__}; teach general_numpy.py it")
+    return steps
+
+
+def _run(steps: list, x: np.ndarray) -> np.ndarray:
+    for step in steps:
+        x = step(x)
+    return x
+
+
+class _LayerNorm:
+    def __init__(self, norm: nn.LayerNorm):
+        if len(norm.normalized_shape) != 1:
+            raise TypeError("the numpy forward normalises the last axis only")
+        self.eps = norm.eps
+        self.weight = None if norm.weight is None else _array(norm.weight)
+        self.bias = None if norm.bias is None else _array(norm.bias)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        mean = x.mean(axis=-1, keepdims=True)
+        centred = x - mean
+        y = centred / np.sqrt((centred * centred).mean(axis=-1, keepdims=True) + self.eps)
+        if self.weight is not None:
+            y = y * self.weight
+        return y if self.bias is None else y + self.bias
+
+
+class _Attention:
+    """nn.MultiheadAttention(x, x, x) over the M nodes of one state, no padding."""
+
+    def __init__(self, attention: nn.MultiheadAttention):
+        if (
+            not attention._qkv_same_embed_dim
+            or attention.bias_k is not None
+            or attention.add_zero_attn
+            or not attention.batch_first
+        ):
+            raise TypeError("the numpy forward runs self-attention with one packed in-projection only")
+        self.heads = attention.num_heads
+        self.in_t = np.ascontiguousarray(_array(attention.in_proj_weight).T)  # (w, 3w)
+        self.in_bias = None if attention.in_proj_bias is None else _array(attention.in_proj_bias)
+        self.out = _Linear(attention.out_proj)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        m, w = x.shape
+        d = w // self.heads
+        qkv = x @ self.in_t
+        if self.in_bias is not None:
+            qkv = qkv + self.in_bias
+        q, k, v = (qkv[:, i * w : (i + 1) * w].reshape(m, self.heads, d).transpose(1, 0, 2) for i in range(3))
+        logits = q @ k.transpose(0, 2, 1) / np.sqrt(d)  # (heads, M, M)
+        logits -= logits.max(axis=-1, keepdims=True)
+        weights = np.exp(logits)
+        weights /= weights.sum(axis=-1, keepdims=True)
+        mixed = (weights @ v).transpose(1, 0, 2).reshape(m, w)
+        return self.out(mixed)
+
+
+class NumpyGeneralNetwork:
+    """`GeneralNetwork.forward` for one unpadded state: the same scores, (5, M + 1), in float64.
+
+    Built from the module's parameters as they are now: rebuild it after the module trains.
+    """
+
+    def __init__(self, network: nn.Module):
+        self.node_in = _sequence(network.node_in)
+        self.layers = [
+            (
+                _LayerNorm(layer.norm1),
+                _Attention(layer.attention),
+                _LayerNorm(layer.norm2),
+                _sequence(layer.feed),
+            )
+            for layer in network.layers
+        ]
+        self.uav_in = _sequence(network.uav_in)
+        self.move_in = _sequence(network.move_in)
+        self.context = _sequence(network.context)
+        self.pair_node = _Linear(network.pair_node)
+        self.pair_context = _Linear(network.pair_context)
+        self.pair_move = _Linear(network.pair_move)
+        self.pair_features = _Linear(network.pair_features)
+        self.pair_out = _sequence(network.pair_out)
+        self.none_head = _sequence(network.none_head)
+
+    def __call__(self, nodes: np.ndarray, uav: np.ndarray, moves: np.ndarray, pairs: np.ndarray):
+        """Scores of one state from `StateEncoder.encode`'s arrays (no batch axis)."""
+        m = nodes.shape[0]
+        h = _run(self.node_in, np.concatenate([nodes, np.broadcast_to(uav, (m, uav.shape[0]))], axis=1))
+        for norm1, attention, norm2, feed in self.layers:
+            h = h + attention(norm1(h))
+            h = h + _run(feed, norm2(h))
+        ctx = _run(self.context, np.concatenate([h.mean(axis=0), h.max(axis=0), _run(self.uav_in, uav)]))
+        move = _run(self.move_in, moves)  # (5, w)
+        hidden = (
+            self.pair_node(h)[None, :, :]
+            + (self.pair_context(ctx)[None, :] + self.pair_move(move))[:, None, :]
+            + self.pair_features(pairs)
+        )  # (5, M, w)
+        node_scores = _run(self.pair_out, hidden)[..., 0]  # (5, M)
+        none_in = np.concatenate([np.broadcast_to(ctx, (move.shape[0], ctx.shape[0])), move], axis=1)
+        none_scores = _run(self.none_head, none_in)  # (5, 1)
+        return np.concatenate([none_scores, node_scores], axis=1)

@@ -1,0 +1,86 @@
+"""The numpy forward of the general network gives the torch forward's scores, whatever its sizes."""
+
+import numpy as np
+import pytest
+import torch
+
+from planner.learning.general import (
+    SHIPPED_GENERAL,
+    GeneralConfig,
+    GeneralNetwork,
+    GeneralPolicy,
+    StateEncoder,
+    load_general,
+    state_tensors,
+)
+from planner.learning.general_numpy import NumpyGeneralNetwork
+from planner.policies.base import run_episode
+from twin.generator import generate_scenario
+from twin.model import Model
+
+ATOL = 1e-5
+
+
+def random_states(model: Model, rng: np.random.Generator, count: int) -> list:
+    """States of random feasible walks from s(1), mid-episode ones included."""
+    states, state = [], model.initial_state()
+    while len(states) < count:
+        if model.done(state) or model.arrived(state):
+            state = model.initial_state()
+        states.append(state)
+        state, _ = model.step(state, int(rng.choice(np.flatnonzero(model.action_mask(state)))))
+    return states
+
+
+def assert_same_scores(network: GeneralNetwork, seeds: range) -> None:
+    network.eval()
+    fast = NumpyGeneralNetwork(network)
+    rng = np.random.default_rng(0)
+    for seed in seeds:
+        model = Model(generate_scenario(seed))
+        encoder = StateEncoder(model)
+        for state in random_states(model, rng, 12):
+            with torch.inference_mode():
+                expected = network(*state_tensors(encoder, state))[0].numpy()
+            got = fast(*encoder.encode(state))
+            assert got.shape == expected.shape == (5, model.num_nodes + 1)
+            np.testing.assert_allclose(got, expected, rtol=0, atol=ATOL)
+
+
+@pytest.mark.parametrize(
+    "config", [GeneralConfig(), GeneralConfig(width=16, heads=2, layers=1), GeneralConfig(width=48, layers=3)]
+)
+def test_the_numpy_forward_scores_as_the_torch_forward_on_generated_states(config):
+    torch.manual_seed(3)
+    network = GeneralNetwork(config)
+    with torch.no_grad():  # larger weights than the default init: scores far from 0 as well
+        for p in network.parameters():
+            p.mul_(2.0)
+    assert_same_scores(network, range(6))
+
+
+@pytest.mark.skipif(not SHIPPED_GENERAL.exists(), reason="no shipped general model")
+def test_the_numpy_forward_scores_as_the_torch_forward_with_the_shipped_weights():
+    network, _ = load_general(SHIPPED_GENERAL)
+    assert_same_scores(network, range(20, 26))
+
+
+def test_the_policy_plays_the_torch_networks_greedy_choices():
+    torch.manual_seed(5)
+    network = GeneralNetwork().eval()
+    model = Model(generate_scenario(7))
+    _, actions = run_episode(model, GeneralPolicy(network, {}))
+    encoder, state = StateEncoder(model), model.initial_state()
+    for action in actions:
+        if not model.arrived(state):
+            with torch.inference_mode():
+                scores = network(*state_tensors(encoder, state)).reshape(-1).numpy()
+            assert action == int(np.where(model.action_mask(state), scores, np.inf).argmin())
+        state, _ = model.step(state, action)
+
+
+def test_a_module_the_numpy_forward_does_not_know_is_refused():
+    network = GeneralNetwork()
+    network.uav_in = torch.nn.Sequential(torch.nn.Linear(10, 32), torch.nn.GELU())
+    with pytest.raises(TypeError, match="GELU"):
+        NumpyGeneralNetwork(network)
