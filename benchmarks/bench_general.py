@@ -9,7 +9,8 @@ baseline's plans among its seeds), its certified lower bound (`certified_lower_b
 best known, a fixed state budget), the distance baseline's G and the random walk's mean G over 100
 episodes. Held-out scenarios come from generator seeds 0..N-1; training used seeds from 1,000,000
 and validation from 2,000,000 (planner/learning/general_train.py), so none was seen in training.
-Then the acceptance targets, and the decision time per slot (p50, p99) on an 8-node 20 x 20 field.
+Then the acceptance targets, and the decision time per slot (p50, p99) on an 8-node 20 x 20 field:
+the policy's (the numpy forward) and, in the same run, the torch forward's it replaced.
 Rows go to benchmarks/results/bench_general.csv. Times are wall clock on a shared machine:
 `uptime` is printed first.
 """
@@ -30,7 +31,11 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from planner.learning.general import SHIPPED_GENERAL, GeneralPolicy  # noqa: E402
+from planner.learning.general import (  # noqa: E402
+    SHIPPED_GENERAL,
+    GeneralPolicy,
+    greedy_general_action,
+)
 from planner.policies.base import run_episode  # noqa: E402
 from planner.policies.baselines import DistancePolicy, RandomWalkPolicy  # noqa: E402
 from planner.policies.evaluate import evaluate  # noqa: E402
@@ -81,6 +86,16 @@ def measure(model: Model, policy: GeneralPolicy, plan_seconds: float, rank_bound
         "distance": distance_g,
         "random": random_g,
     }
+
+
+class TorchForwardPolicy(GeneralPolicy):
+    """The general policy deciding through the torch forward (as before the numpy one): the baseline."""
+
+    def act(self, state):
+        assert self._encoder is not None, "reset() first"
+        if self._encoder.model.arrived(state):
+            return self._encoder.model.encode_action("I", 0)
+        return greedy_general_action(self.network, self._encoder, state)
 
 
 def decision_times_ms(policy: GeneralPolicy, episodes: int = 5) -> list[float]:
@@ -150,11 +165,18 @@ def main() -> int:
                     flush=True,
                 )
         report(rows)
-    times = decision_times_ms(policy)
-    print(
-        f"decision time per slot, 8 nodes on 20 x 20 ({len(times)} slots): "
-        f"p50 {statistics.median(times):.3f} ms, p99 {float(np.percentile(times, 99)):.3f} ms"
-    )
+    for name, timed in (
+        ("torch forward", TorchForwardPolicy(policy.network, policy.metadata)),
+        ("numpy forward (the policy's)", policy),
+        ("torch forward", TorchForwardPolicy(policy.network, policy.metadata)),
+        ("numpy forward (the policy's)", policy),
+    ):
+        times = decision_times_ms(timed)
+        print(
+            f"decision time per slot, 8 nodes on 20 x 20 ({len(times)} slots), {name}: "
+            f"p50 {statistics.median(times):.3f} ms, p99 {float(np.percentile(times, 99)):.3f} ms "
+            f"(target p99 <= 2 ms)"
+        )
     print(f"uptime: {os.popen('uptime').read().strip()}")
     return 0
 

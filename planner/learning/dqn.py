@@ -522,11 +522,12 @@ class Learner:
             self._update_target()
         return loss.detach()
 
-    def pretrain(self, follows: Callable[[], bool] | None = None) -> int:
-        """DQfD's pre-training: up to `demo_pretrain_steps` gradient steps on the demonstration's
-        losses, stopping early once `follows()` (checked every PRETRAIN_CHECK_STEPS) says the greedy
-        policy plays the demonstration. Returns the steps taken."""
-        for step in range(self.config.demo_pretrain_steps):
+    def pretrain(self, follows: Callable[[], bool] | None = None, steps: int | None = None) -> int:
+        """DQfD's pre-training: up to `steps` (default `demo_pretrain_steps`) gradient steps on the
+        demonstration's losses, stopping early once `follows()` (checked every PRETRAIN_CHECK_STEPS)
+        says the greedy policy plays the demonstration. Returns the steps taken."""
+        steps = self.config.demo_pretrain_steps if steps is None else steps
+        for step in range(steps):
             if follows is not None and step % PRETRAIN_CHECK_STEPS == 0 and step > 0 and follows():
                 return step
             loss = self.demo_loss()
@@ -536,7 +537,7 @@ class Learner:
                 nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
             self.optimizer.step()
             self._update_target()
-        return self.config.demo_pretrain_steps
+        return steps
 
     def demo_loss(self) -> torch.Tensor:
         """DQfD's terms on the whole demonstration: its n-step TD loss plus demo_weight x J_E."""

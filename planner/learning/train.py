@@ -61,6 +61,9 @@ SAME_G_RTOL = 1e-9
 EXACT_BOUND_TIME_LIMIT_S = 5.0
 # States the lower-bound search expands when the best known plan is not proven optimal: seconds.
 LOWER_BOUND_STATES = 20_000
+# `--init general`: gradient steps of distillation at most (as the demo preset's pre-training),
+# stopping once the per-field network plays the general model's plan.
+INIT_PRETRAIN_STEPS = 16_000
 
 
 @dataclass(frozen=True)
@@ -143,6 +146,29 @@ def demo_plan(model: Model, source: str) -> tuple[list[int], float]:
     return actions, model.sum_aoi(actions)
 
 
+@dataclass(frozen=True)
+class InitPlan:
+    """What `--init general` distils into the per-field network: the general model's greedy plan."""
+
+    spec: str  # "general" or "general:PATH"
+    model_path: str
+    actions: list[int]
+    sum_aoi: float
+    seconds: float  # loading the model and playing it
+
+
+def general_init_plan(model: Model, spec: str) -> InitPlan:
+    """The general model's (`spec`: "general" or "general:PATH") greedy plan on `model`'s field; a
+    one-line CheckpointError where the model is missing or of another encoding version."""
+    from planner.learning.general import make_general_policy
+    from planner.policies.base import run_episode
+
+    started = time.perf_counter()
+    policy = make_general_policy(spec)
+    sum_aoi, actions = run_episode(model, policy)
+    return InitPlan(spec, policy.metadata["path"], list(actions), sum_aoi, time.perf_counter() - started)
+
+
 def same_g(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=SAME_G_RTOL, abs_tol=SAME_G_RTOL)
 
@@ -189,6 +215,8 @@ class _Run:
         self.lower_bound = certified_bound(model, bound, relaxations) if certify else None
         self.learner = Learner(model, config, seed)
         self.demo_sum_aoi: float | None = None
+        # --init general: set by distil(), read back by restore()
+        self.init: dict | None = None
         if config.demo:
             actions, self.demo_sum_aoi = demo_plan(model, config.demo)
             self.learner.demo = demonstration(model, actions, config, self.learner.device)
@@ -217,6 +245,7 @@ class _Run:
             "bound_optimal": self.bound_optimal,
             "lower_bound": self.lower_bound,
             "demo_sum_aoi": self.demo_sum_aoi,
+            "init": self.init,
             "train_seconds": self.train_seconds,
             "seconds_to_bound": self.seconds_to_bound,
         }
@@ -254,6 +283,7 @@ class _Run:
         self.best_sum_aoi = float(metadata["best_sum_aoi"])
         self.train_seconds = float(metadata["train_seconds"])
         self.seconds_to_bound = metadata["seconds_to_bound"]
+        self.init = metadata.get("init")
 
     def evaluate(self) -> float:
         """The greedy G now; keeps the best weights."""
@@ -271,6 +301,28 @@ class _Run:
         ):
             self.seconds_to_bound = self.train_seconds
         return sum_aoi
+
+    def distil(self, plan: InitPlan) -> None:
+        """`--init general`: pre-train the network on the general model's plan as a demonstration
+        (its exact cost-to-go and the margin toward its actions) until the greedy network plays it,
+        then drop it: training goes on as from scratch, from that network."""
+        started = time.perf_counter()
+        learner = self.learner
+        learner.demo = demonstration(self.model, plan.actions, self.config, learner.device)
+
+        def follows() -> bool:
+            sum_aoi, _ = greedy_episode(learner.online, self.model)
+            return sum_aoi <= plan.sum_aoi or same_g(sum_aoi, plan.sum_aoi)
+
+        steps = learner.pretrain(follows, INIT_PRETRAIN_STEPS)
+        learner.demo = None
+        self.init = {
+            "init": plan.spec,
+            "model": plan.model_path,
+            "general_sum_aoi": plan.sum_aoi,
+            "pretrain_steps": steps,
+            "seconds": plan.seconds + time.perf_counter() - started,
+        }
 
     def at_optimum(self) -> bool:
         return self.config.stop_at_optimum and self.bound_optimal and same_g(self.best_sum_aoi, self.bound)
@@ -320,6 +372,7 @@ def train(
     relaxations: bool = True,
     demo: str | None = None,
     certify: bool = True,
+    init: str | None = None,
 ) -> TrainResult:
     """Train a DQN on `scenario` for `steps` environment steps in all (default: the preset's).
 
@@ -331,6 +384,8 @@ def train(
     `certify` the run records no certified lower bound (a sweep's trials: it can cost more than a
     short run's training, paper-3-e8 46 s, and the figures certify each instance once).
     `relaxations` False: the certified lower bound of the run from the rank relaxation only.
+    `init` ("general" or "general:PATH") first distils the general model's plan on this field into
+    the network (`_Run.distil`); a resumed run has done so already and ignores it.
     """
     scenario = load_scenario(scenario)
     model = Model(scenario)
@@ -344,6 +399,14 @@ def train(
     if demo is not None:
         config = replace(config, demo=demo)
     torch.set_num_threads(config.torch_threads)
+    init_plan = None
+    if init is not None and not resume:
+        if config.demo:
+            raise CheckpointError(
+                "--init general and a demonstration (--demo, --preset demo) both pre-train the network; "
+                "pick one"
+            )
+        init_plan = general_init_plan(model, init)  # before the bound: a missing model fails at once
     run = _Run(model, config, preset, seed, out, bound or best_known_bound(model), relaxations, certify)
     if resume:
         run.restore()
@@ -355,6 +418,14 @@ def train(
             return demo_g is not None and (sum_aoi <= demo_g or same_g(sum_aoi, demo_g))
 
         run.learner.pretrain(follows)
+    elif init_plan is not None:
+        if progress:
+            print(
+                f"--init {init}: distilling the general model's plan (G = {init_plan.sum_aoi:.6g}) into "
+                f"the per-field network",
+                flush=True,
+            )
+        run.distil(init_plan)
     out.mkdir(parents=True, exist_ok=True)
     recorder = None
     if rrd is not None or spawn:
@@ -442,7 +513,11 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
         if new_metrics:
             metrics.writerow(METRICS_FIELDS)
         started = time.perf_counter() - run.train_seconds
-        if run.env_steps == 0 and learner.demo is not None:
+        if run.env_steps == 0 and run.init is not None:
+            # the distilled policy is a candidate, and the start of the steps-to-G curve
+            _write_metrics(metrics, run, epsilon_at(config, 0), run.evaluate())
+            metrics_file.flush()
+        elif run.env_steps == 0 and learner.demo is not None:
             # the pre-trained policy is a candidate: the first TD updates on its own episodes can
             # leave the plan before the first evaluation (paper-4-tau40: 149.67, then 431.67)
             run.evaluate()
@@ -469,22 +544,7 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
                 next_eval = run.env_steps + config.eval_interval
                 run.train_seconds = time.perf_counter() - started
                 sum_aoi = run.evaluate()
-                seconds = max(run.train_seconds, 1e-9)
-                metrics.writerow(
-                    [
-                        run.env_steps,
-                        learner.gradient_steps,
-                        f"{run.train_seconds:.3f}",
-                        f"{epsilon:.4f}",
-                        f"{float(run.last_loss):.6g}",
-                        sum_aoi,
-                        run.best_sum_aoi,
-                        run.bound,
-                        f"{run.env_steps / seconds:.1f}",
-                        f"{learner.gradient_steps / seconds:.1f}",
-                        run.lower_bound,
-                    ]
-                )
+                _write_metrics(metrics, run, epsilon, sum_aoi)
                 metrics_file.flush()
                 if recorder is not None:
                     loss = float(run.last_loss)
@@ -507,6 +567,26 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
                 run.save()
         run.train_seconds = time.perf_counter() - started
     bar.close()
+
+
+def _write_metrics(metrics, run: _Run, epsilon: float, sum_aoi: float) -> None:
+    """One row of metrics.csv: the greedy evaluation just made."""
+    seconds = max(run.train_seconds, 1e-9)
+    metrics.writerow(
+        [
+            run.env_steps,
+            run.learner.gradient_steps,
+            f"{run.train_seconds:.3f}",
+            f"{epsilon:.4f}",
+            f"{float(run.last_loss):.6g}",
+            sum_aoi,
+            run.best_sum_aoi,
+            run.bound,
+            f"{run.env_steps / seconds:.1f}",
+            f"{run.learner.gradient_steps / seconds:.1f}",
+            run.lower_bound,
+        ]
+    )
 
 
 def _lower_text(run: _Run) -> str:
@@ -540,6 +620,7 @@ def cmd_train(args) -> int:
         rrd=getattr(args, "rrd", None),
         spawn=getattr(args, "spawn", False),
         demo=getattr(args, "demo", None),
+        init=getattr(args, "init", None),
     )
     bound = (
         "unknown"

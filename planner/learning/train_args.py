@@ -47,6 +47,15 @@ def add_train_arguments(parser) -> None:
         "acts alone when evaluated",
     )
     parser.add_argument(
+        "--init",
+        default=None,
+        metavar="general|general:PATH",
+        help="start from the general planner (the shipped model, or a checkpoint of `planner train "
+        "--general`): before the first step the per-field network is pre-trained on the general "
+        "model's greedy plan on this field (its cost-to-go and a margin toward its actions) until it "
+        "plays it, then trains as usual; the run's metadata records the init",
+    )
+    parser.add_argument(
         "--steps",
         type=int,
         default=None,
