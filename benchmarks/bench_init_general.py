@@ -94,6 +94,13 @@ def main() -> int:
     parser.add_argument("--eval-interval", type=int, default=2_000, metavar="N")
     parser.add_argument("--seeds", type=int, default=3, metavar="K")
     parser.add_argument("--fields", nargs="*", default=None, help="a subset, by name")
+    parser.add_argument(
+        "--margin",
+        type=float,
+        default=None,
+        metavar="L",
+        help="the distillation's large margin, in cost units (default: the preset's demo_margin, 1.0)",
+    )
     parser.add_argument("--csv", default=str(ROOT / "benchmarks" / "results" / "bench_init_general.csv"))
     args = parser.parse_args()
     print(f"uptime: {os.popen('uptime').read().strip()}", flush=True)
@@ -112,6 +119,8 @@ def main() -> int:
             base = replace(
                 base, total_steps=min(base.total_steps, args.budget), eval_interval=args.eval_interval
             )
+            if args.margin is not None:  # only the init run's distillation reads it
+                base = replace(base, demo_margin=args.margin)
             for seed in range(args.seeds):
                 common = dict(seed=seed, progress=False, certify=False, bound=bound)
                 scratch_out = Path(tmp) / f"{scenario.name}-{seed}-scratch"
