@@ -54,27 +54,33 @@ def _run(steps: list, x: np.ndarray) -> np.ndarray:
     return x
 
 
-class _LayerNorm:
+class _Standardise:
+    """nn.LayerNorm without its affine part, which `_fold_affine` moves into the next linear map."""
+
     def __init__(self, norm: nn.LayerNorm):
         if len(norm.normalized_shape) != 1:
             raise TypeError("the numpy forward normalises the last axis only")
         self.eps = norm.eps
-        self.weight = None if norm.weight is None else _array(norm.weight)
-        self.bias = None if norm.bias is None else _array(norm.bias)
+        self.inverse_width = 1.0 / norm.normalized_shape[0]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        mean = x.mean(axis=-1, keepdims=True)
-        centred = x - mean
-        y = centred / np.sqrt((centred * centred).mean(axis=-1, keepdims=True) + self.eps)
-        if self.weight is not None:
-            y = y * self.weight
-        return y if self.bias is None else y + self.bias
+        centred = x - np.add.reduce(x, axis=-1, keepdims=True) * self.inverse_width
+        variance = np.add.reduce(centred * centred, axis=-1, keepdims=True) * self.inverse_width
+        return centred / np.sqrt(variance + self.eps)
+
+
+def _fold_affine(norm: nn.LayerNorm, weight_t: np.ndarray, bias: np.ndarray | None):
+    """(W^T, b) of x -> (g * x + beta) W^T + b as one map of x: W^T scaled by g, b + beta W^T."""
+    g = np.ones(weight_t.shape[0]) if norm.weight is None else _array(norm.weight)
+    beta = np.zeros(weight_t.shape[0]) if norm.bias is None else _array(norm.bias)
+    base = np.zeros(weight_t.shape[1]) if bias is None else bias
+    return np.ascontiguousarray(g[:, None] * weight_t), base + beta @ weight_t
 
 
 class _Attention:
-    """nn.MultiheadAttention(x, x, x) over the M nodes of one state, no padding."""
+    """nn.MultiheadAttention(x, x, x) over the M nodes of one state, no padding, after `norm`."""
 
-    def __init__(self, attention: nn.MultiheadAttention):
+    def __init__(self, attention: nn.MultiheadAttention, norm: nn.LayerNorm):
         if (
             not attention._qkv_same_embed_dim
             or attention.bias_k is not None
@@ -83,23 +89,40 @@ class _Attention:
         ):
             raise TypeError("the numpy forward runs self-attention with one packed in-projection only")
         self.heads = attention.num_heads
-        self.in_t = np.ascontiguousarray(_array(attention.in_proj_weight).T)  # (w, 3w)
-        self.in_bias = None if attention.in_proj_bias is None else _array(attention.in_proj_bias)
+        self.width = attention.embed_dim
+        self.standardise = _Standardise(norm)
+        in_t = _array(attention.in_proj_weight).T  # (w, 3w): q, k, v
+        in_bias = None if attention.in_proj_bias is None else _array(attention.in_proj_bias)
+        self.in_t, self.in_bias = _fold_affine(norm, in_t, in_bias)
+        scale = np.ones(3 * self.width)
+        scale[: self.width] = 1.0 / np.sqrt(self.width // self.heads)  # q k^T / sqrt(d), on q
+        self.in_t *= scale
+        self.in_bias *= scale
         self.out = _Linear(attention.out_proj)
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        m, w = x.shape
-        d = w // self.heads
-        qkv = x @ self.in_t
-        if self.in_bias is not None:
-            qkv = qkv + self.in_bias
-        q, k, v = (qkv[:, i * w : (i + 1) * w].reshape(m, self.heads, d).transpose(1, 0, 2) for i in range(3))
-        logits = q @ k.transpose(0, 2, 1) / np.sqrt(d)  # (heads, M, M)
-        logits -= logits.max(axis=-1, keepdims=True)
-        weights = np.exp(logits)
-        weights /= weights.sum(axis=-1, keepdims=True)
-        mixed = (weights @ v).transpose(1, 0, 2).reshape(m, w)
-        return self.out(mixed)
+    def __call__(self, h: np.ndarray) -> np.ndarray:
+        m, w = h.shape
+        qkv = (self.standardise(h) @ self.in_t + self.in_bias).reshape(m, 3, self.heads, w // self.heads)
+        q, k, v = qkv.transpose(1, 2, 0, 3)  # each (heads, M, d)
+        logits = q @ k.transpose(0, 2, 1)  # (heads, M, M)
+        weights = np.exp(logits - logits.max(axis=-1, keepdims=True))
+        weights /= np.add.reduce(weights, axis=-1, keepdims=True)
+        return self.out((weights @ v).transpose(1, 0, 2).reshape(m, w))
+
+
+class _FeedForward:
+    """`norm` then an nn.Sequential of Linear and ReLU, the norm's affine part in its first Linear."""
+
+    def __init__(self, feed: nn.Module, norm: nn.LayerNorm):
+        self.standardise = _Standardise(norm)
+        self.steps = _sequence(feed)
+        first = self.steps[0]
+        if not isinstance(first, _Linear):
+            raise TypeError("the numpy forward folds a LayerNorm into a Linear that follows it only")
+        first.weight_t, first.bias = _fold_affine(norm, first.weight_t, first.bias)
+
+    def __call__(self, h: np.ndarray) -> np.ndarray:
+        return _run(self.steps, self.standardise(h))
 
 
 class NumpyGeneralNetwork:
@@ -111,12 +134,7 @@ class NumpyGeneralNetwork:
     def __init__(self, network: nn.Module):
         self.node_in = _sequence(network.node_in)
         self.layers = [
-            (
-                _LayerNorm(layer.norm1),
-                _Attention(layer.attention),
-                _LayerNorm(layer.norm2),
-                _sequence(layer.feed),
-            )
+            (_Attention(layer.attention, layer.norm1), _FeedForward(layer.feed, layer.norm2))
             for layer in network.layers
         ]
         self.uav_in = _sequence(network.uav_in)
@@ -133,9 +151,9 @@ class NumpyGeneralNetwork:
         """Scores of one state from `StateEncoder.encode`'s arrays (no batch axis)."""
         m = nodes.shape[0]
         h = _run(self.node_in, np.concatenate([nodes, np.broadcast_to(uav, (m, uav.shape[0]))], axis=1))
-        for norm1, attention, norm2, feed in self.layers:
-            h = h + attention(norm1(h))
-            h = h + _run(feed, norm2(h))
+        for attention, feed in self.layers:
+            h = h + attention(h)
+            h = h + feed(h)
         ctx = _run(self.context, np.concatenate([h.mean(axis=0), h.max(axis=0), _run(self.uav_in, uav)]))
         move = _run(self.move_in, moves)  # (5, w)
         hidden = (
