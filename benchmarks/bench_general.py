@@ -98,20 +98,23 @@ class TorchForwardPolicy(GeneralPolicy):
         return greedy_general_action(self.network, self._encoder, state)
 
 
-def decision_times_ms(policy: GeneralPolicy, episodes: int = 5) -> list[float]:
-    """Per-slot wall time of `act` on an 8-node 20 x 20 generated field, over whole episodes."""
+def decision_times_ms(policy: GeneralPolicy, episodes: int = 5) -> tuple[list[float], list[float]]:
+    """Per-slot wall time and CPU time (this thread's) of `act` on an 8-node 20 x 20 generated
+    field, over whole episodes: where the wall time is far above the CPU time, the process waited
+    for a core."""
     settings = GeneratorSettings(grid_min=20, nodes_min=8, tau_max=150)
-    times = []
+    times, cpu_times = [], []
     for seed in range(episodes):
         model = Model(generate_scenario(seed, settings))
         policy.reset(model)
         state = model.initial_state()
         while not model.done(state) and not model.arrived(state):
-            started = time.perf_counter()
+            started, cpu_started = time.perf_counter(), time.thread_time()
             action = policy.act(state)
             times.append((time.perf_counter() - started) * 1e3)
+            cpu_times.append((time.thread_time() - cpu_started) * 1e3)
             state, _ = model.step(state, action)
-    return times
+    return times, cpu_times
 
 
 def main() -> int:
@@ -171,11 +174,12 @@ def main() -> int:
         ("torch forward", TorchForwardPolicy(policy.network, policy.metadata)),
         ("numpy forward (the policy's)", policy),
     ):
-        times = decision_times_ms(timed)
+        times, cpu_times = decision_times_ms(timed)
         print(
             f"decision time per slot, 8 nodes on 20 x 20 ({len(times)} slots), {name}: "
             f"p50 {statistics.median(times):.3f} ms, p99 {float(np.percentile(times, 99)):.3f} ms "
-            f"(target p99 <= 2 ms)"
+            f"(target p99 <= 2 ms); CPU time p50 {statistics.median(cpu_times):.3f} ms, "
+            f"p99 {float(np.percentile(cpu_times, 99)):.3f} ms"
         )
     print(f"uptime: {os.popen('uptime').read().strip()}")
     return 0
