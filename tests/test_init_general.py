@@ -82,3 +82,5 @@ def test_cli_init_general_mistakes_are_one_line_and_exit_2(capsys, tmp_path, gen
         code, _, err = run(capsys, "train", "paper-2", "--steps", "64", "--out", str(tmp_path / "r"), *extra)
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (extra, err)
         assert not (tmp_path / "r").exists()  # refused before anything was trained or written
+    code, _, err = run(capsys, "train", "--general", "--init", "general", "--out", str(tmp_path / "r"))
+    assert code == 2 and "drop --general" in err and len(err.strip().splitlines()) == 1

@@ -604,6 +604,11 @@ def cmd_train(args) -> int:
     if args.steps is not None and args.steps < 1:
         raise CheckpointError("--steps must be at least 1")
     if getattr(args, "general", False):
+        if getattr(args, "init", None) is not None:
+            raise CheckpointError(
+                "--init general starts a per-field run (planner train SCENARIO --init general); "
+                "drop --general"
+            )
         from planner.learning.general_train import cmd_train_general
 
         return cmd_train_general(args)
