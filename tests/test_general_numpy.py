@@ -79,6 +79,27 @@ def test_the_policy_plays_the_torch_networks_greedy_choices():
         state, _ = model.step(state, action)
 
 
+def test_the_policy_plays_the_new_weights_after_the_network_trains():
+    torch.manual_seed(6)
+    network = GeneralNetwork()
+    policy = GeneralPolicy(network, {})
+    model = Model(generate_scenario(8))
+    policy.reset(model)
+    state = model.initial_state()
+    optimizer = torch.optim.SGD(network.parameters(), lr=0.02)
+    with torch.no_grad():
+        before = network(*state_tensors(StateEncoder(model), state)).reshape(-1)
+    target = torch.randn_like(before)  # a step toward other scores: other choices
+    ((network(*state_tensors(StateEncoder(model), state)).reshape(-1) - target) ** 2).sum().backward()
+    optimizer.step()
+    policy.reset(model)
+    encoder = StateEncoder(model)
+    with torch.inference_mode():
+        after = network(*state_tensors(encoder, state))[0].numpy()
+    assert not np.allclose(after.reshape(-1), before.numpy(), atol=1e-3)
+    np.testing.assert_allclose(policy._forward(*encoder.encode(state)), after, rtol=0, atol=ATOL)
+
+
 def test_a_module_the_numpy_forward_does_not_know_is_refused():
     network = GeneralNetwork()
     network.uav_in = torch.nn.Sequential(torch.nn.Linear(10, 32), torch.nn.GELU())

@@ -294,6 +294,8 @@ class GeneralPolicy:
     def reset(self, model: Model, seed: int | None = None) -> None:
         if self._encoder is None or self._encoder.model is not model:
             self._encoder = StateEncoder(model)
+        if not self._forward.is_current(self.network):  # trained since: the new weights
+            self._forward = NumpyGeneralNetwork(self.network)
 
     def act(self, state: State) -> int:
         assert self._encoder is not None, "reset() first"

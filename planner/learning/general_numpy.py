@@ -14,6 +14,11 @@ import numpy as np
 from torch import nn
 
 
+def _versions(network: nn.Module) -> tuple[int, ...]:
+    """Each parameter's in-place modification counter (torch bumps it on every optimizer step)."""
+    return tuple(p._version for p in network.parameters())
+
+
 def _array(tensor) -> np.ndarray:
     return tensor.detach().cpu().numpy().astype(np.float64)
 
@@ -128,10 +133,12 @@ class _FeedForward:
 class NumpyGeneralNetwork:
     """`GeneralNetwork.forward` for one unpadded state: the same scores, (5, M + 1), in float64.
 
-    Built from the module's parameters as they are now: rebuild it after the module trains.
+    Built from the module's parameters as they are now: `is_current` says whether the module has
+    changed since (a training step, load_state_dict), and then it must be rebuilt.
     """
 
     def __init__(self, network: nn.Module):
+        self.versions = _versions(network)
         self.node_in = _sequence(network.node_in)
         self.layers = [
             (_Attention(layer.attention, layer.norm1), _FeedForward(layer.feed, layer.norm2))
@@ -146,6 +153,10 @@ class NumpyGeneralNetwork:
         self.pair_features = _Linear(network.pair_features)
         self.pair_out = _sequence(network.pair_out)
         self.none_head = _sequence(network.none_head)
+
+    def is_current(self, network: nn.Module) -> bool:
+        """The module's parameters are the ones this was built from (none changed in place since)."""
+        return _versions(network) == self.versions
 
     def __call__(self, nodes: np.ndarray, uav: np.ndarray, moves: np.ndarray, pairs: np.ndarray):
         """Scores of one state from `StateEncoder.encode`'s arrays (no batch axis)."""
