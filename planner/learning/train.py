@@ -302,6 +302,13 @@ class _Run:
             self.seconds_to_bound = self.train_seconds
         return sum_aoi
 
+    def plays(self, plan_sum_aoi: float | None) -> bool:
+        """The greedy policy's G is the plan's (or better): pre-training on it may stop."""
+        if plan_sum_aoi is None:
+            return False
+        sum_aoi, _ = greedy_episode(self.learner.online, self.model)
+        return sum_aoi <= plan_sum_aoi or same_g(sum_aoi, plan_sum_aoi)
+
     def distil(self, plan: InitPlan) -> None:
         """`--init general`: pre-train the network on the general model's plan as a demonstration
         (its exact cost-to-go and the margin toward its actions) until the greedy network plays it,
@@ -309,12 +316,7 @@ class _Run:
         started = time.perf_counter()
         learner = self.learner
         learner.demo = demonstration(self.model, plan.actions, self.config, learner.device)
-
-        def follows() -> bool:
-            sum_aoi, _ = greedy_episode(learner.online, self.model)
-            return sum_aoi <= plan.sum_aoi or same_g(sum_aoi, plan.sum_aoi)
-
-        steps = learner.pretrain(follows, INIT_PRETRAIN_STEPS)
+        steps = learner.pretrain(lambda: self.plays(plan.sum_aoi), INIT_PRETRAIN_STEPS)
         learner.demo = None
         self.init = {
             "init": plan.spec,
@@ -411,13 +413,7 @@ def train(
     if resume:
         run.restore()
     elif run.learner.demo is not None:
-        demo_g = run.demo_sum_aoi
-
-        def follows() -> bool:  # the greedy policy's G is the demonstration's (or better)
-            sum_aoi, _ = greedy_episode(run.learner.online, model)
-            return demo_g is not None and (sum_aoi <= demo_g or same_g(sum_aoi, demo_g))
-
-        run.learner.pretrain(follows)
+        run.learner.pretrain(lambda: run.plays(run.demo_sum_aoi))
     elif init_plan is not None:
         if progress:
             print(
