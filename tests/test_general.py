@@ -9,6 +9,7 @@ import torch
 
 from planner.learning.checkpoint import CheckpointError
 from planner.learning.general import (
+    ENCODING_VERSION,
     GeneralNetwork,
     GeneralPolicy,
     StateEncoder,
@@ -17,7 +18,7 @@ from planner.learning.general import (
     save_general,
     state_tensors,
 )
-from planner.learning.general_train import GeneralTrainConfig, train_general
+from planner.learning.general_train import TRAIN_SEED_BASE, GeneralTrainConfig, train_general
 from planner.policies.base import run_episode
 from twin.generator import GeneratorSettings, generate_scenario
 from twin.model import Model, State
@@ -100,7 +101,9 @@ def test_a_checkpoint_loads_with_weights_only(tmp_path, monkeypatch):
 def test_a_foreign_or_outdated_checkpoint_is_refused_in_one_line(tmp_path):
     path = save_general(tmp_path / "g.pt", GeneralNetwork(), {})
     meta = path.with_suffix(".json")
-    meta.write_text(meta.read_text().replace('"encoding_version": 1', '"encoding_version": 0'))
+    meta.write_text(
+        meta.read_text().replace(f'"encoding_version": {ENCODING_VERSION}', '"encoding_version": 0')
+    )
     with pytest.raises(CheckpointError, match="encoding version 0"):
         load_general(path)
     with pytest.raises(CheckpointError, match="no such"):
@@ -182,3 +185,26 @@ def test_a_stopped_run_resumes_where_it_stopped(tmp_path):
     assert (tmp_path / "labels.jsonl").read_text() == labels  # labelled seeds are not planned again
     rows = (tmp_path / "metrics.csv").read_text().splitlines()
     assert [row.split(",")[0] for row in rows[1:]] == ["10", "20"]
+
+
+def test_dagger_labels_the_learners_own_states_no_worse_than_it_plays(tmp_path):
+    config = GeneralTrainConfig(
+        scenarios=3,
+        validation_scenarios=1,
+        steps=20,
+        batch_size=16,
+        validation_interval=10,
+        dagger_rounds=1,
+        dagger_states=2,
+    )
+    summary = train_general(tmp_path, config, SMALL, seed=0, progress=False)
+    rows = [json.loads(line) for line in (tmp_path / "dagger-1.jsonl").read_text().splitlines()]
+    assert {row["seed"] for row in rows} == set(range(TRAIN_SEED_BASE, TRAIN_SEED_BASE + 3))
+    for row in rows:
+        model = Model(generate_scenario(row["seed"], SMALL))
+        assert row["prefix"]  # a state the learner reached, not s(1)
+        g = model.sum_aoi(model.complete(row["prefix"] + row["actions"]))  # feasible, checked
+        assert g == pytest.approx(row["sum_aoi"]) and g <= row["learner_sum_aoi"] + 1e-9
+    metrics = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert [row.split(",")[-1] for row in metrics[1:]] == ["0", "0", "1", "1"]  # imitation, then DAgger
+    assert load_general(summary["checkpoint"])[1]["training"]["dagger_rounds"] == 1

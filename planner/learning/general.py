@@ -35,7 +35,7 @@ from planner.learning.checkpoint import (
 from twin.model import IDLE, MOVES, Model, State
 
 # Bump on any change of `encode_state`'s features: a checkpoint of another version is refused.
-ENCODING_VERSION = 1
+ENCODING_VERSION = 2
 FORMAT = "uav-aoi-planner/general-checkpoint"
 SHIPPED_GENERAL = SHIPPED_DIR / "general.pt"
 NUM_MOVES = len(MOVES)
@@ -43,10 +43,11 @@ NUM_MOVES = len(MOVES)
 CELLS_SCALE = 10.0  # offsets and distances, cells
 SLOTS_SCALE = 50.0  # slots and AoI
 SENDS_CAP = 10  # updates a battery can still pay, counted up to this
-NODE_FEATURES = 20
+NODE_FEATURES = 27
 UAV_FEATURES = 10
 MOVE_FEATURES = 8
-PAIR_FEATURES = 4
+PAIR_FEATURES = 9
+FAR_CELLS = 4.0  # "no such cell in reach", in CELLS_SCALE units
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,32 @@ class StateEncoder:
         self.node_to_final = (
             np.abs(self.node_x - self.final[0]) + np.abs(self.node_y - self.final[1])
         ) / CELLS_SCALE
+        cx, cy = model.cell_x, model.cell_y
+        self.cell_distance = np.abs(cx[:, None] - cx[None, :]) + np.abs(cy[:, None] - cy[None, :])
+        # a send needs the UAV in the cell before it arrives at L_f: L_f itself never sends
+        self.sending_cell = np.arange(model.num_cells) != model.final_index
+
+    def _reach(
+        self, origins: np.ndarray, slots_left: int, battery: np.ndarray, later: bool
+    ) -> tuple[np.ndarray, ...]:
+        """Per origin cell (the UAV there with `slots_left` = tau - n + 1 slots from its slot n) and
+        node, over the cells it can still send from on a way to L_f (`later`: from slot n + 1 on):
+        (cells to the nearest cell the node's battery pays an update from, the detour to it in slots,
+        the fewest quanta an update costs in reach). Shapes (len(origins), M); FAR_CELLS or inf when
+        there is no such cell."""
+        model = self.model
+        dist = self.cell_distance[origins]  # (K, cells)
+        if later:
+            dist = np.maximum(dist, 1)  # at the origin itself: one slot of I first
+        via = dist + model.distance_to_final[None, :]  # slots from the origin to L_f through each cell
+        reach = (via <= slots_left) & self.sending_cell[None, :]
+        payable = reach[:, :, None] & (self.quanta[None, :, :] <= battery[None, None, :])  # (K, cells, M)
+        far = FAR_CELLS * CELLS_SCALE
+        to_payable = np.where(payable, dist[:, :, None], np.inf).min(axis=1)  # (K, M)
+        detour = np.where(payable, via[:, :, None], np.inf).min(axis=1)
+        detour = detour - model.distance_to_final[origins][:, None]
+        cheapest = np.where(reach[:, :, None], self.quanta[None, :, :], np.inf).min(axis=1)
+        return np.minimum(to_payable, far), np.minimum(detour, far), cheapest
 
     def encode(self, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(nodes (M, NODE_FEATURES), uav (UAV_FEATURES,), moves (5, MOVE_FEATURES),
@@ -107,12 +134,20 @@ class StateEncoder:
         next_cells = model.next_cell[cell]  # (5,)
         sends_next = np.minimum(battery[None, :] // self.quanta[next_cells], SENDS_CAP) / SENDS_CAP  # (5, M)
         here = self.quanta[cell]
+        # where the battery can still pay: from this cell (later slots) and from each next cell
+        to_payable, detour, cheapest_later = self._reach(np.array([cell]), slots_left, battery, later=True)
+        next_to_payable, next_detour, next_cheapest = self._reach(
+            next_cells, slots_left - 1, battery, later=False
+        )
+        cheapest_later = cheapest_later[0]
+        can_send = battery >= here
+        after_send = np.where(can_send, battery - here, 0.0)
         nodes = np.empty((m, NODE_FEATURES), dtype=np.float32)
         nodes[:, 0] = dx / CELLS_SCALE
         nodes[:, 1] = dy / CELLS_SCALE
         nodes[:, 2] = dist / CELLS_SCALE
         nodes[:, 3:8] = sends_next.T
-        nodes[:, 8] = battery >= here
+        nodes[:, 8] = can_send
         nodes[:, 9] = np.log1p(here) / 5.0
         nodes[:, 10] = battery / self.battery_max
         nodes[:, 11] = np.log1p(battery) / 5.0
@@ -124,6 +159,15 @@ class StateEncoder:
         nodes[:, 17] = self.weight_share * aoi / self.aoi_max  # this node's share of c(n)
         nodes[:, 18] = self.node_to_final
         nodes[:, 19] = np.minimum(aoi + slots_left, self.aoi_max) / SLOTS_SCALE  # its AoI if never updated
+        # the energy an update costs here, in what the battery still pays and against the cheapest
+        # update still in reach: sending here spends what would pay for later, cheaper ones
+        nodes[:, 20] = np.minimum(here / np.maximum(battery, 1.0), 2.0) / 2.0
+        nodes[:, 21] = np.minimum(battery // cheapest_later, SENDS_CAP) / SENDS_CAP  # 0 when none in reach
+        nodes[:, 22] = np.minimum(after_send // cheapest_later, SENDS_CAP) / SENDS_CAP
+        nodes[:, 23] = np.clip(np.log(here / np.minimum(cheapest_later, 1e6)), -3.0, 3.0) / 3.0
+        nodes[:, 24] = to_payable[0] / CELLS_SCALE
+        nodes[:, 25] = detour[0] / SLOTS_SCALE
+        nodes[:, 26] = to_payable[0] < FAR_CELLS * CELLS_SCALE  # a later update of it fits in the slack
         fx, fy = self.final[0] - ux, self.final[1] - uy
         distance_final = model.distance_to_final[cell]
         uav = np.array(
@@ -161,6 +205,12 @@ class StateEncoder:
         pairs[:, :, 2] = sends_next
         # the node can still be visited on the way to L_f from the next cell
         pairs[:, :, 3] = next_dist + self.node_to_final[None, :] * CELLS_SCALE <= slots_left - 1
+        # from the next cell: how near a cell the node can pay from (after this slot's send or not)
+        pairs[:, :, 4] = next_to_payable / CELLS_SCALE
+        pairs[:, :, 5] = np.clip(next_to_payable - to_payable, -1.0, 1.0)  # closing in on it, or not
+        pairs[:, :, 6] = next_detour / SLOTS_SCALE
+        pairs[:, :, 7] = next_to_payable < FAR_CELLS * CELLS_SCALE
+        pairs[:, :, 8] = np.minimum(battery[None, :] // next_cheapest, SENDS_CAP) / SENDS_CAP
         return nodes, uav, moves, pairs
 
 

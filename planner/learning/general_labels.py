@@ -15,6 +15,8 @@ import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+import numpy as np
+
 from planner.search.auto import fallback_plan
 from planner.search.bounds import cost_units
 from planner.search.local import improve
@@ -22,37 +24,51 @@ from planner.search.rows import RowBound
 from planner.search.solver import _sum_aoi_from
 from planner.search.tours import tour_seeds
 from twin.generator import GeneratorSettings, generate_scenario
-from twin.model import Model
+from twin.model import Model, State
 
 EXPERT_LOCAL_STATES = 100_000
+# DAgger asks the expert from many states: a smaller budget each (the learner's rest is a seed)
+DAGGER_LOCAL_STATES = 30_000
 
 
-def expert_plan(model: Model, local_states: int = EXPERT_LOCAL_STATES) -> tuple[list[int], float]:
-    """(actions from s(1), G): the better of the fallback and the best tour, locally improved."""
-    state = model.initial_state()
+def expert_plan(
+    model: Model,
+    local_states: int = EXPERT_LOCAL_STATES,
+    state: State | None = None,
+    seeds: Iterable[list[int]] = (),
+) -> tuple[list[int], float]:
+    """(actions from `state` (default s(1)), G from there): the best of the fallback, the best tour
+    and `seeds` (plans from `state`: the learner's own, for DAgger), locally improved."""
+    state = state or model.initial_state()
     weights, _, _ = cost_units(model)
     bound = RowBound(model, weights)
     best = fallback_plan(model, state)
     best_g = _sum_aoi_from(model, state, best)
-    for seed in tour_seeds(model, state, bound=bound)[:1]:
-        if seed.sum_aoi < best_g:
-            best, best_g = seed.actions, seed.sum_aoi
+    candidates = [(seed.actions, seed.sum_aoi) for seed in tour_seeds(model, state, bound=bound)[:1]]
+    candidates += [(list(plan), _sum_aoi_from(model, state, list(plan))) for plan in seeds]
+    for actions, sum_aoi in candidates:
+        if sum_aoi < best_g:
+            best, best_g = actions, sum_aoi
     local = improve(model, state, best, state_budget=local_states, bound=bound)
     return local.actions, local.sum_aoi
 
 
-def read_labels(path: Path) -> dict[int, dict]:
-    """The labels in `path` by seed (a half-written last line, from an interruption, is skipped)."""
-    labels: dict[int, dict] = {}
+def read_label_rows(path: Path) -> list[dict]:
+    """The JSON lines of `path` (a half-written last line, from an interruption, is skipped)."""
+    rows: list[dict] = []
     if not path.exists():
-        return labels
+        return rows
     for line in path.read_text().splitlines():
         try:
-            row = json.loads(line)
+            rows.append(json.loads(line))
         except json.JSONDecodeError:
             continue
-        labels[int(row["seed"])] = row
-    return labels
+    return rows
+
+
+def read_labels(path: Path) -> dict[int, dict]:
+    """The labels in `path` by seed."""
+    return {int(row["seed"]): row for row in read_label_rows(path)}
 
 
 def label_scenarios(
@@ -87,3 +103,70 @@ def label_scenarios(
             if progress is not None:
                 progress(row)
     return labels
+
+
+def learner_states(model: Model, actions: list[int], count: int) -> list[int]:
+    """Up to `count` slots (indices into `actions`) spread evenly over a learner's episode, where
+    the choice is not forced and it has not yet arrived: where DAgger asks the expert."""
+    state, open_slots = model.initial_state(), []
+    for index, action in enumerate(actions):
+        if model.done(state) or model.arrived(state):
+            break
+        if index > 0 and model.action_mask(state).sum() > 1:
+            open_slots.append(index)
+        state, _ = model.step(state, action)
+    if len(open_slots) <= count:
+        return open_slots
+    picks = np.linspace(0, len(open_slots) - 1, count + 2)[1:-1]  # inner points: not the very ends
+    return sorted({open_slots[int(round(p))] for p in picks})
+
+
+def dagger_labels(
+    path: Path,
+    play: Callable[[Model], list[int]],
+    seeds: Iterable[int],
+    settings: GeneratorSettings,
+    *,
+    states_per_scenario: int = 2,
+    local_states: int = DAGGER_LOCAL_STATES,
+    stop: Callable[[], bool] = lambda: False,
+    progress: Callable[[dict], None] | None = None,
+) -> dict[int, list[dict]]:
+    """DAgger's labels: `play` (the learner, greedy) plays each generated scenario; from a few
+    states it visits the expert plans the rest (the learner's own rest among its seeds). One JSON
+    line per (scenario, state) appended to `path`: the learner's prefix (not labelled) and the
+    expert's continuation (labelled). Resumable: scenarios already in `path` are skipped."""
+    done: dict[int, list[dict]] = {}
+    for row in read_label_rows(path):
+        done.setdefault(int(row["seed"]), []).append(row)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as out:
+        for seed in seeds:
+            if stop():
+                break
+            if seed in done:
+                continue
+            model = Model(generate_scenario(seed, settings))
+            actions = play(model)
+            states, _ = model.rollout(actions)
+            learner_g = model.sum_aoi_of_states(states)
+            rows = []
+            for index in learner_states(model, actions, states_per_scenario):
+                started = time.perf_counter()
+                rest, sum_aoi = expert_plan(model, local_states, states[index], [actions[index:]])
+                row = {
+                    "seed": seed,
+                    "prefix": actions[:index],
+                    "actions": rest,
+                    "sum_aoi": model.sum_aoi_of_states(model.rollout(actions[:index] + rest)[0]),
+                    "learner_sum_aoi": learner_g,
+                    "seconds": time.perf_counter() - started,
+                }
+                out.write(json.dumps(row) + "\n")
+                rows.append(row)
+            out.flush()
+            done[seed] = rows
+            if progress is not None:
+                for row in rows:
+                    progress(row)
+    return done

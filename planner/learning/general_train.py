@@ -38,7 +38,12 @@ from planner.learning.general import (
     load_general,
     save_general,
 )
-from planner.learning.general_labels import EXPERT_LOCAL_STATES, label_scenarios
+from planner.learning.general_labels import (
+    DAGGER_LOCAL_STATES,
+    EXPERT_LOCAL_STATES,
+    dagger_labels,
+    label_scenarios,
+)
 from planner.learning.train import _interrupt_flag
 from twin.generator import GeneratorSettings, generate_scenario
 from twin.model import Model
@@ -48,16 +53,16 @@ from twin.model import Model
 TRAIN_SEED_BASE = 1_000_000
 VALIDATION_SEED_BASE = 2_000_000
 GENERAL_RUNS_DIR = Path("runs")
-METRICS_FIELDS = ("steps", "epoch", "wall_s", "loss", "accuracy", "validation_gap", "best_gap")
+METRICS_FIELDS = ("steps", "epoch", "wall_s", "loss", "accuracy", "validation_gap", "best_gap", "phase")
 
 
 @dataclass(frozen=True)
 class GeneralTrainConfig:
     """One `planner train --general` run."""
 
-    scenarios: int = 160
+    scenarios: int = 200
     """generated training scenarios labelled by the expert"""
-    validation_scenarios: int = 8
+    validation_scenarios: int = 32
     """held-out generated scenarios the greedy G is validated on"""
     steps: int = 4_000
     """gradient steps in all"""
@@ -71,6 +76,15 @@ class GeneralTrainConfig:
     """gradient steps between resumable checkpoints"""
     torch_threads: int = 1
     """CPU threads for torch"""
+    dagger_rounds: int = 0
+    """DAgger rounds after the imitation: the best network so far plays every training scenario,
+    the expert plans the rest from `dagger_states` states it visits, and `steps` more gradient
+    steps learn from all labels (the learner's own mistakes are where pure imitation fails)"""
+    dagger_states: int = 3
+    """states per training scenario and round where DAgger asks the expert"""
+    dagger_scenarios: int = 0
+    """training scenarios DAgger plays each round, the first ones (0: all): each costs the expert
+    a few seconds per state"""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -93,7 +107,7 @@ class Dataset:
 
 
 def build_dataset(rows: list[dict], settings: GeneratorSettings) -> Dataset:
-    """Every state of every labelled plan where the choice is not forced."""
+    """Every state of every labelled plan (after its unlabelled prefix) where the choice is not forced."""
     m_max = settings.nodes_max
     width = m_max + 1
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("nodes", "uav", "moves", "pairs", "valid", "mask")}
@@ -103,6 +117,8 @@ def build_dataset(rows: list[dict], settings: GeneratorSettings) -> Dataset:
         encoder = StateEncoder(model)
         m = model.num_nodes
         state = model.initial_state()
+        for action in row.get("prefix", []):  # DAgger's: the learner's way to the labelled state
+            state, _ = model.step(state, action)
         for action in row["actions"]:
             if model.done(state) or model.arrived(state):
                 break
@@ -206,15 +222,53 @@ def train_general(
         validation = (validation_models, validation_g)
         run = (resume, interrupt, say, init)  # how the run goes: resumed, stopped, reported, started from
         summary.update(_imitate(out, dataset, validation, config, settings, seed, run, expert_seconds))
+        dagger_rows: list[dict] = []
+        for phase in range(1, config.dagger_rounds + 1):
+            if interrupt.is_set():
+                break
+            learner = load_general(out / "general.pt")[0]
+            rounds = dagger_labels(
+                out / f"dagger-{phase}.jsonl",
+                lambda model: general_episode(learner, model)[1],
+                _seeds(TRAIN_SEED_BASE, min(config.dagger_scenarios or config.scenarios, config.scenarios)),
+                settings,
+                states_per_scenario=config.dagger_states,
+                stop=interrupt.is_set,
+            )
+            if interrupt.is_set():
+                say(f"interrupted in DAgger round {phase}'s labelling: resume with --resume --out {out}")
+                return {**summary, "interrupted": True}
+            dagger_rows += [row for rows in rounds.values() for row in rows]
+            expert_seconds += sum(float(row["seconds"]) for rows in rounds.values() for row in rows)
+            dataset = build_dataset(train_rows + dagger_rows, settings)
+            say(f"DAgger round {phase}: {len(dagger_rows)} learner states labelled, {len(dataset)} states")
+            run = (resume, interrupt, say, out / "general.pt")
+            summary.update(
+                _imitate(
+                    out,
+                    dataset,
+                    validation,
+                    config,
+                    settings,
+                    seed,
+                    run,
+                    expert_seconds,
+                    phase,
+                    summary["best_gap"],
+                )
+            )
         summary["label_seconds"] = expert_seconds
     return summary
 
 
-def _imitate(out, dataset, validation, config, settings, seed, run, expert_seconds) -> dict:
-    """The imitation loop: gradient steps, validations, checkpoints (the module docstring)."""
+def _imitate(
+    out, dataset, validation, config, settings, seed, run, expert_seconds, phase=0, best_gap=math.inf
+) -> dict:
+    """The imitation loop: gradient steps, validations, checkpoints (the module docstring). Phase 0
+    imitates the expert's plans; phase r >= 1 is DAgger round r, from the best network so far."""
     validation_models, validation_g = validation
     resume, interrupt, say, init = run
-    torch.manual_seed(seed)
+    torch.manual_seed(seed + phase)
     network = GeneralNetwork(GeneralConfig())
     if init is not None:
         network.load_state_dict(load_general(init)[0].state_dict())
@@ -224,8 +278,9 @@ def _imitate(out, dataset, validation, config, settings, seed, run, expert_secon
         lambda step: 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(step, config.steps) / config.steps)),
     )
     generator = torch.Generator().manual_seed(seed)
-    steps, train_seconds, best_gap = 0, 0.0, math.inf
-    resume_path = out / "resume.pt"
+    steps, train_seconds = 0, 0.0
+    resume_path = out / ("resume.pt" if phase == 0 else f"resume-dagger-{phase}.pt")
+    resume = resume and (phase == 0 or resume_path.exists())  # a DAgger round not begun starts afresh
     if resume:
         if not resume_path.exists():
             raise CheckpointError(f"nothing to resume in {out}: no resume.pt")
@@ -253,7 +308,12 @@ def _imitate(out, dataset, validation, config, settings, seed, run, expert_secon
         return {
             "generator": settings.to_json(),
             "training": config.to_json(),
-            "expert": {"method": "fallback + best tour + local search", "local_states": EXPERT_LOCAL_STATES},
+            "expert": {
+                "method": "fallback + best tour + local search",
+                "local_states": EXPERT_LOCAL_STATES,
+                "dagger_local_states": DAGGER_LOCAL_STATES,
+            },
+            "dagger_round": phase,
             "train_seeds": [TRAIN_SEED_BASE, TRAIN_SEED_BASE + config.scenarios],
             "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + len(validation_models)],
             "training_states": len(dataset),
@@ -315,11 +375,13 @@ def _imitate(out, dataset, validation, config, settings, seed, run, expert_secon
                         f"{accuracy_sum / count:.4f}",
                         f"{gap:.4f}",
                         f"{best_gap:.4f}",
+                        phase,
                     ]
                 )
                 metrics_file.flush()
                 say(
-                    f"step {steps}/{config.steps}: loss {loss_sum / count:.3f}, "
+                    f"{f'DAgger {phase}: ' if phase else ''}step {steps}/{config.steps}: "
+                    f"loss {loss_sum / count:.3f}, "
                     f"accuracy {accuracy_sum / count:.3f}, "
                     f"validation gap {100 * gap:.1f}% (best {100 * best_gap:.1f}%), {train_seconds:.0f} s",
                     flush=True,
@@ -354,6 +416,14 @@ def cmd_train_general(args) -> int:
         config = replace(config, scenarios=args.scenarios)
     if args.steps is not None:
         config = replace(config, steps=args.steps)
+    if args.dagger_rounds is not None:
+        if args.dagger_rounds < 0:
+            raise CheckpointError("--dagger-rounds must be 0 or more")
+        config = replace(config, dagger_rounds=args.dagger_rounds)
+    if args.dagger_scenarios is not None:
+        if args.dagger_scenarios < 0:
+            raise CheckpointError("--dagger-scenarios must be 0 (all) or more")
+        config = replace(config, dagger_scenarios=args.dagger_scenarios)
     out = args.out
     if args.resume and out is None:
         runs = sorted(GENERAL_RUNS_DIR.glob(f"general__{args.seed}__*"))
@@ -366,7 +436,12 @@ def cmd_train_general(args) -> int:
         saved = Path(out) / "resume.json"
         if saved.exists():  # the run goes on with the settings it was started with
             training = json.loads(saved.read_text())["training"]
-            config = GeneralTrainConfig(**{**training, **({"steps": args.steps} if args.steps else {})})
+            given = {  # what the command line changes
+                "steps": args.steps,
+                "dagger_rounds": args.dagger_rounds,
+                "dagger_scenarios": args.dagger_scenarios,
+            }
+            config = GeneralTrainConfig(**{**training, **{k: v for k, v in given.items() if v is not None}})
     summary = train_general(
         out, config, seed=args.seed, resume=args.resume and (Path(out) / "resume.pt").exists()
     )

@@ -27,7 +27,24 @@ def add_train_arguments(parser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="with --general: generated training scenarios the expert labels (default 160)",
+        help="with --general: generated training scenarios the expert labels (default 200)",
+    )
+    parser.add_argument(
+        "--dagger-rounds",
+        type=int,
+        default=None,
+        metavar="R",
+        help="with --general: DAgger rounds after the imitation (default 0): the best network so far "
+        "plays every training scenario, the expert plans on from a few states it reached, and "
+        "--steps more gradient steps learn from all labels",
+    )
+    parser.add_argument(
+        "--dagger-scenarios",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --dagger-rounds: the first N training scenarios are played each round (default 0: "
+        "all of them; the expert takes a few seconds per state)",
     )
     parser.add_argument(
         "--preset",
