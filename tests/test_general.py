@@ -113,18 +113,21 @@ def test_a_foreign_or_outdated_checkpoint_is_refused_in_one_line(tmp_path):
 SMALL = GeneratorSettings(grid_max=6, nodes_max=2, tau_max=20)
 
 
-def test_a_short_training_run_improves_g_on_a_held_out_scenario(tmp_path):
-    held_out = Model(generate_scenario(2, SMALL))  # seed 2: never a training or validation seed
+def test_a_short_training_run_improves_g_on_held_out_scenarios(tmp_path):
+    # seeds 0..11: never training or validation seeds; one scenario alone is a coin toss against a
+    # lucky random network (seed 2: 39.5 untrained, 39.7 trained), their sum is not
+    held_out = [Model(generate_scenario(seed, SMALL)) for seed in range(12)]
     torch.manual_seed(0)
-    before, _ = general_episode(GeneralNetwork(), held_out)  # the network train_general starts from
+    untrained = GeneralNetwork()  # the network train_general starts from
+    before = sum(general_episode(untrained, model)[0] for model in held_out)
     config = GeneralTrainConfig(
         scenarios=8, validation_scenarios=1, steps=150, batch_size=64, validation_interval=50
     )
     summary = train_general(tmp_path / "run", config, SMALL, seed=0, progress=False)
     network, metadata = load_general(summary["checkpoint"])
-    after, _ = general_episode(network, held_out)
+    after = sum(general_episode(network, model)[0] for model in held_out)
     assert metadata["training_steps"] > 0 and metadata["generator"]["grid_max"] == 6
-    assert after < before
+    assert after < 0.9 * before
     assert (tmp_path / "run" / "labels.jsonl").read_text().count("\n") == 9
     assert (tmp_path / "run" / "metrics.csv").read_text().count("\n") == 4  # header + 3 validations
 

@@ -254,8 +254,9 @@ class GeneralNetwork(nn.Module):
         self.pair_move = nn.Linear(w, w, bias=False)
         self.pair_features = nn.Linear(PAIR_FEATURES, w, bias=False)
         self.pair_out = nn.Sequential(nn.ReLU(), nn.Linear(w, 1))
-        # (move, nobody): the context and the move
-        self.none_head = nn.Sequential(nn.Linear(2 * w, w), nn.ReLU(), nn.Linear(w, 1))
+        # (move, nobody): the context, the move, and its (move, node) hidden units pooled over the
+        # nodes (mean, max): without them "nobody" cannot tell a move toward the nodes from one away
+        self.none_head = nn.Sequential(nn.Linear(4 * w, w), nn.ReLU(), nn.Linear(w, 1))
 
     def forward(self, nodes, uav, moves, pairs, valid) -> torch.Tensor:
         b, m, _ = nodes.shape
@@ -275,7 +276,13 @@ class GeneralNetwork(nn.Module):
             + self.pair_features(pairs)
         )  # (B, 5, M, w)
         node_scores = self.pair_out(hidden).squeeze(-1)  # (B, 5, M)
-        none_scores = self.none_head(torch.cat([ctx[:, None, :].expand(b, NUM_MOVES, w), move], dim=-1))
+        active = torch.relu(hidden)
+        node_valid = valid[:, None, :, None]  # (B, 1, M, 1)
+        pair_mean = (active * node_valid).sum(2) / node_valid.sum(2).clamp(min=1)  # (B, 5, w)
+        pair_peak = active.masked_fill(~node_valid, 0.0).max(dim=2).values  # ReLU units: 0 is their floor
+        none_scores = self.none_head(
+            torch.cat([ctx[:, None, :].expand(b, NUM_MOVES, w), move, pair_mean, pair_peak], dim=-1)
+        )
         return torch.cat([none_scores, node_scores], dim=-1)  # (B, 5, M + 1)
 
 
