@@ -9,6 +9,7 @@ import torch
 
 from planner.learning.checkpoint import CheckpointError
 from planner.learning.general import (
+    ENCODING_VERSION,
     GeneralNetwork,
     GeneralPolicy,
     StateEncoder,
@@ -17,7 +18,7 @@ from planner.learning.general import (
     save_general,
     state_tensors,
 )
-from planner.learning.general_train import GeneralTrainConfig, train_general
+from planner.learning.general_train import TRAIN_SEED_BASE, GeneralTrainConfig, train_general
 from planner.policies.base import run_episode
 from twin.generator import GeneratorSettings, generate_scenario
 from twin.model import Model, State
@@ -100,7 +101,9 @@ def test_a_checkpoint_loads_with_weights_only(tmp_path, monkeypatch):
 def test_a_foreign_or_outdated_checkpoint_is_refused_in_one_line(tmp_path):
     path = save_general(tmp_path / "g.pt", GeneralNetwork(), {})
     meta = path.with_suffix(".json")
-    meta.write_text(meta.read_text().replace('"encoding_version": 1', '"encoding_version": 0'))
+    meta.write_text(
+        meta.read_text().replace(f'"encoding_version": {ENCODING_VERSION}', '"encoding_version": 0')
+    )
     with pytest.raises(CheckpointError, match="encoding version 0"):
         load_general(path)
     with pytest.raises(CheckpointError, match="no such"):
@@ -110,18 +113,21 @@ def test_a_foreign_or_outdated_checkpoint_is_refused_in_one_line(tmp_path):
 SMALL = GeneratorSettings(grid_max=6, nodes_max=2, tau_max=20)
 
 
-def test_a_short_training_run_improves_g_on_a_held_out_scenario(tmp_path):
-    held_out = Model(generate_scenario(2, SMALL))  # seed 2: never a training or validation seed
+def test_a_short_training_run_improves_g_on_held_out_scenarios(tmp_path):
+    # seeds 0..11: never training or validation seeds; one scenario alone is a coin toss against a
+    # lucky random network (seed 2: 39.5 untrained, 39.7 trained), their sum is not
+    held_out = [Model(generate_scenario(seed, SMALL)) for seed in range(12)]
     torch.manual_seed(0)
-    before, _ = general_episode(GeneralNetwork(), held_out)  # the network train_general starts from
+    untrained = GeneralNetwork()  # the network train_general starts from
+    before = sum(general_episode(untrained, model)[0] for model in held_out)
     config = GeneralTrainConfig(
         scenarios=8, validation_scenarios=1, steps=150, batch_size=64, validation_interval=50
     )
     summary = train_general(tmp_path / "run", config, SMALL, seed=0, progress=False)
     network, metadata = load_general(summary["checkpoint"])
-    after, _ = general_episode(network, held_out)
+    after = sum(general_episode(network, model)[0] for model in held_out)
     assert metadata["training_steps"] > 0 and metadata["generator"]["grid_max"] == 6
-    assert after < before
+    assert after < 0.9 * before
     assert (tmp_path / "run" / "labels.jsonl").read_text().count("\n") == 9
     assert (tmp_path / "run" / "metrics.csv").read_text().count("\n") == 4  # header + 3 validations
 
@@ -182,3 +188,26 @@ def test_a_stopped_run_resumes_where_it_stopped(tmp_path):
     assert (tmp_path / "labels.jsonl").read_text() == labels  # labelled seeds are not planned again
     rows = (tmp_path / "metrics.csv").read_text().splitlines()
     assert [row.split(",")[0] for row in rows[1:]] == ["10", "20"]
+
+
+def test_dagger_labels_the_learners_own_states_no_worse_than_it_plays(tmp_path):
+    config = GeneralTrainConfig(
+        scenarios=3,
+        validation_scenarios=1,
+        steps=20,
+        batch_size=16,
+        validation_interval=10,
+        dagger_rounds=1,
+        dagger_states=2,
+    )
+    summary = train_general(tmp_path, config, SMALL, seed=0, progress=False)
+    rows = [json.loads(line) for line in (tmp_path / "dagger-1.jsonl").read_text().splitlines()]
+    assert {row["seed"] for row in rows} == set(range(TRAIN_SEED_BASE, TRAIN_SEED_BASE + 3))
+    for row in rows:
+        model = Model(generate_scenario(row["seed"], SMALL))
+        assert row["prefix"]  # a state the learner reached, not s(1)
+        g = model.sum_aoi(model.complete(row["prefix"] + row["actions"]))  # feasible, checked
+        assert g == pytest.approx(row["sum_aoi"]) and g <= row["learner_sum_aoi"] + 1e-9
+    metrics = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert [row.split(",")[-1] for row in metrics[1:]] == ["0", "0", "1", "1"]  # imitation, then DAgger
+    assert load_general(summary["checkpoint"])[1]["training"]["dagger_rounds"] == 1
