@@ -1,6 +1,7 @@
 """The best plan known for each instance of scenarios 3-5: benchmarks/results/best_plans.json.
 
 Run: .venv/bin/python benchmarks/best_plans.py [--plan-seconds S] [--only NAME ...] [--exact]
+     [--polish S | --restarts S]
 For each instance it runs `auto` (the shipped DQN as a seed, as `planner solve` does) with the
 budget, and with `--exact` the unbudgeted exact search seeded with the best G known, and keeps a plan
 only if its G, replayed in the twin, is below the one stored: the file only improves; each
@@ -25,6 +26,8 @@ sys.path.insert(0, str(ROOT))
 from planner.cli.commands import auto_policy  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
 from planner.search.bounds import LowerBound, cost_units  # noqa: E402
+from planner.search.local import improve  # noqa: E402
+from planner.search.rows import RowBound  # noqa: E402
 from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import load_scenario  # noqa: E402
@@ -98,13 +101,15 @@ def warm_start(plans: dict[str, dict]) -> None:
 
 
 def restarts(
-    model: Model, plan: list[int], seconds: float, deviations: int = 2
+    model: Model, plan: list[int], seconds: float, deviations: int = 2, slots: int = 2
 ) -> list[tuple[list[int], str]]:
-    """Plans that leave `plan` at a quarter and at half of tau by one of its first `deviations`
-    other feasible actions, `solve_auto` (`seconds`) planning the rest: a perturbation that found
-    paper-4-tau90 531 and tau60 292.33 below the stored 545.33 and 295.67 (bench_off_plan.py)."""
+    """Plans that leave `plan` at `slots` slots spread over tau (2: a quarter and half of tau) by one
+    of its first `deviations` other feasible actions, `solve_auto` (`seconds`) planning the rest: a
+    perturbation that found paper-4-tau90 531 and tau60 292.33 below the stored 545.33 and 295.67
+    (bench_off_plan.py)."""
     found = []
-    for k in (model.tau // 4, model.tau // 2):
+    spread = [model.tau * i // (2 * slots) for i in range(1, 2 * slots, 2)]
+    for k in (model.tau // 4, model.tau // 2) if slots == 2 else spread:
         state = model.initial_state()
         for action in plan[: k - 1]:
             state, _ = model.step(state, action)
@@ -114,6 +119,17 @@ def restarts(
             rest = solve_auto(model, after, seconds=seconds).actions
             found.append((plan[: k - 1] + [action] + rest, f"restart at slot {k} + auto {seconds:g} s"))
     return found
+
+
+def polish(model: Model, plan: list[int], seconds: float) -> tuple[list[int], int]:
+    """`plan` after `seconds` of auto's local search (corridors and restarts) ranked by auto's bound
+    (rank, per-node where the batteries bind, dual): (the plan, its improvements)."""
+    weights, _, _ = cost_units(model)
+    start, bound = model.initial_state(), RowBound(model, weights)
+    add_node_bound(model, start, bound, None)
+    bound.add_dual(start, None)
+    result = improve(model, start, plan, deadline=time.perf_counter() + seconds, bound=bound)
+    return result.actions, result.improvements
 
 
 def save(plans: dict[str, dict], path: Path = BEST_PLANS) -> None:
@@ -134,15 +150,31 @@ def main() -> None:
         default=0.0,
         help="only restarts from the stored plan (see `restarts`), auto with this many seconds each",
     )
+    parser.add_argument("--deviations", type=int, default=2, help="other actions per restart slot")
+    parser.add_argument("--restart-slots", type=int, default=2, help="slots the restarts leave the plan at")
+    polish_help = "only auto's local search from the stored plan, for this many seconds each"
+    parser.add_argument("--polish", type=float, default=0.0, help=polish_help)
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
     plans = load_best_plans()
     for name in args.only or INSTANCES:
         model = Model(load_scenario(name))
+        if args.polish:
+            started = time.perf_counter()
+            actions, improvements = polish(model, model.complete(list(plans[name]["actions"])), args.polish)
+            method = f"local search {args.polish:g} s from the stored plan"
+            kept = improvements > 0 and offer(
+                plans, name, model, actions, method, time.perf_counter() - started, False
+            )
+            print(f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} {'kept' * kept}", flush=True)
+            save(plans)
+            continue
         if args.restarts:
             started = time.perf_counter()
             stored = model.complete(list(plans[name]["actions"]))
-            for actions, method in restarts(model, stored, args.restarts):
+            for actions, method in restarts(
+                model, stored, args.restarts, args.deviations, args.restart_slots
+            ):
                 kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
                 print(f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} {'kept' * kept}", flush=True)
             save(plans)

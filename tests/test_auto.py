@@ -13,7 +13,9 @@ from hypothesis import HealthCheck, given, settings
 from test_baselines import small_scenarios
 
 from planner.policies.auto import AutoPolicy
+from planner.search import local
 from planner.search.auto import fallback_plan, solve_auto
+from planner.search.bounds import cost_units
 from planner.search.local import corridor_model, improve, route_cells
 from planner.search.solver import solve_exact
 from planner.search.tours import tour_seeds
@@ -86,10 +88,35 @@ def test_local_search_strictly_improves_a_poor_plan_and_keeps_it_feasible():
     model = Model(load_scenario("paper-4-tau20"))
     start = model.initial_state()
     seed = fallback_plan(model, start)
-    result = improve(model, start, seed, deadline=time.perf_counter() + 20)
+    result = improve(model, start, seed, state_budget=100_000)
     assert result.improvements > 0
     assert g_of(model, result.actions) == pytest.approx(result.sum_aoi)
     assert result.sum_aoi < g_of(model, seed)
+
+
+def test_restarts_alone_reach_the_optimum_and_each_improvement_is_strict(monkeypatch):
+    # without corridor windows the local search is the schedule alone and the restarts (the beam over
+    # the whole twin from the plan's state in a slot, pruned by the best G less the prefix's cost)
+    monkeypatch.setattr(local, "RADII", ())
+    model = Model(load_scenario("paper-4-tau10"))
+    start = model.initial_state()
+    seed = fallback_plan(model, start)
+    seen = []
+    result = improve(model, start, seed, state_budget=200_000, progress=seen.append)
+    assert result.improvements == len(seen) > 0
+    assert all(later < earlier for earlier, later in zip([g_of(model, seed)] + seen, seen))
+    assert g_of(model, result.actions) == pytest.approx(solve_exact(model).sum_aoi)  # 20.67
+
+
+def test_a_window_after_the_first_slot_must_beat_the_best_less_its_prefix():
+    model = Model(load_scenario("paper-4-tau20"))
+    weights, unit, _ = cost_units(model)
+    plan = fallback_plan(model, model.initial_state())
+    states, _ = model.rollout(plan, model.initial_state())
+    prefix_units = local._cost_units_of(states[:7], weights)
+    rest_units = local._cost_units_of(states[7:-1], weights)
+    # the plan's own rest costs exactly the target: only a strictly better rest is returned
+    assert local._target(model.sum_aoi(plan), unit, True, prefix_units) == rest_units
 
 
 def test_a_plan_lies_in_its_own_corridor():

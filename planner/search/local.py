@@ -7,8 +7,16 @@ the search (`_Search` of `planner.search.solver`, on a copy of the model whose `
 masked) pruned by the plan's G returns a strictly better plan or nothing: the result only improves.
 The bound of the whole twin stays admissible in a corridor (a corridor only removes choices).
 
-`improve` cycles windows (whole route at radius 0, i.e. the schedule alone; then sliding windows of
-growing radius) until a cycle brings nothing, the deadline passes or the state budget is spent.
+A restart (a perturbation move) keeps the plan up to slot lo and re-plans the rest with the beam
+search over the whole twin from the plan's state there, pruned by the best G less the prefix's cost:
+the beam's width goes to plans that leave the route in any slot from lo on, and again only a strictly
+better plan is returned (benchmarks/best_plans.py --restarts found four better plans this way, with
+auto from a deviated state).
+
+`improve` cycles windows (whole route at radius 0, i.e. the schedule alone; restarts from late slots,
+the cheapest, to early ones; sliding windows of growing radius; restarts of wider beams) until a
+cycle brings nothing (with a budget: at MAX_SCALE times the widths), the deadline passes or the state
+budget is spent. Every move is deterministic.
 """
 
 from __future__ import annotations
@@ -22,7 +30,7 @@ import numpy as np
 
 from planner.search.bounds import LowerBound, _Expired, cost_units
 from planner.search.rows import RowBound
-from planner.search.solver import _Search, _sum_aoi_from
+from planner.search.solver import SolverTimeout, _Search, _sum_aoi_from
 from twin.model import Model, State
 
 # States kept per slot in a corridor search: a corridor holds few cells, so few states suffice.
@@ -30,6 +38,13 @@ CORRIDOR_WIDTH = 400
 # Windows of this share of the slots left, slid by half their length; radius 1, then 2, then 3.
 WINDOW_FRACTIONS = (0.25, 0.5)
 RADII = (1, 2, 3)
+# Restarts: the beam over the whole twin from the plan's state in slot lo, pruned by the best G, from
+# SUFFIX_STARTS slots spread over the rest (the latest first), at each of these widths in turn.
+SUFFIX_STARTS = 8
+SUFFIX_WIDTHS = (400, 1600, 6400)
+# After a fruitless cycle with a deadline or state budget left, the cycle again at twice the widths,
+# up to this multiple (corridors of 3200 states, restarts of 51,200).
+MAX_SCALE = 8
 
 
 @dataclass
@@ -66,19 +81,43 @@ def corridor_model(model: Model, first_slot: int, route: np.ndarray, lo: int, hi
     return restricted
 
 
-def _windows(first_slot: int, tau: int) -> list[tuple[int, int, int]]:
-    """(lo, hi, radius) of one cycle: the schedule alone, then sliding windows."""
+def _windows(first_slot: int, tau: int, scale: int = 1) -> list[tuple[int, int, int | None, int | None]]:
+    """(lo, hi, radius, width) of one cycle: the schedule alone, the suffixes at the narrowest
+    SUFFIX_WIDTHS, the sliding corridor windows, then the suffixes at the wider ones. radius None is a
+    suffix (the whole twin from lo, its own width); width None, the corridor's."""
     span = tau - first_slot + 1
-    found = [(first_slot, tau, 0)]
+    found: list[tuple[int, int, int | None, int | None]] = [(first_slot, tau, 0, None)]
+
+    def suffixes(width: int) -> None:
+        # the latest first: the shortest are the cheapest (paper-5-k1: 0.07 s from slot 76)
+        step = max(1, span // SUFFIX_STARTS)
+        for lo in range(first_slot + (SUFFIX_STARTS - 1) * step, first_slot - 1, -step):
+            found.append((lo, tau, None, width))
+
+    suffixes(SUFFIX_WIDTHS[0] * scale)
     for radius in RADII:
         for fraction in WINDOW_FRACTIONS:
             length = max(4, int(round(span * fraction)))
             step = max(2, length // 2)
             for lo in range(first_slot, tau + 1, step):
-                found.append((lo, min(tau, lo + length - 1), radius))
+                found.append((lo, min(tau, lo + length - 1), radius, None))
                 if lo + length - 1 >= tau:
                     break
+    for width in SUFFIX_WIDTHS[1:]:
+        suffixes(width * scale)
     return found
+
+
+def _cost_units_of(states: list[State], weights: tuple) -> float:
+    """The cost (eq. 7) of the slots of `states`, in cost units."""
+    return float(sum(sum(w * a for w, a in zip(weights, s.aoi)) for s in states))
+
+
+def _target(best: float, unit: float, integral: bool, prefix_units: float) -> float:
+    """What the rest after a prefix of `prefix_units` must cost, in cost units, to beat `best`."""
+    if integral:
+        return round(best / unit) - prefix_units
+    return (best / unit - prefix_units) * (1.0 - 1e-12)
 
 
 def improve(
@@ -98,16 +137,17 @@ def improve(
     best = _sum_aoi_from(model, state, actions)
     improvements = searches = expanded = 0
     stale = 0  # windows tried since the last improvement
+    scale = 1  # the widths' multiple: doubled after each fruitless cycle while a budget is left
     while True:
-        windows = _windows(state.slot, model.tau)
-        for lo, hi, radius in windows:
+        windows = _windows(state.slot, model.tau, scale)
+        for lo, hi, radius, suffix_width in windows:
             if (deadline is not None and time.perf_counter() > deadline) or (
                 state_budget is not None and expanded >= state_budget
             ):
                 return LocalResult(actions, best, improvements, searches, expanded, True)
             route = route_cells(model, state, actions)
             # start the search at the window: the plan's prefix before it is kept as it is
-            root, prefix = state, []
+            root, prefix, prefix_units = state, [], 0.0
             if lo > state.slot:
                 prefix = actions[: lo - state.slot]
                 states, _ = model.rollout(prefix, state)
@@ -115,12 +155,20 @@ def improve(
                 if model.arrived(root) or model.done(root):
                     stale += 1
                     continue
-            restricted = corridor_model(model, state.slot, route, lo, hi, radius)
-            target = round(best / unit) if integral else best / unit * (1.0 - 1e-12)
-            search = _Search(restricted, root, bound, width, target, deadline)
+                prefix_units = _cost_units_of(states[:-1], weights)
+            if radius is None:  # a restart: the whole twin from the plan's state in slot lo
+                restricted, search_width = model, suffix_width
+            else:
+                restricted = corridor_model(model, state.slot, route, lo, hi, radius)
+                search_width = width * scale
+            # the search from the window's root counts only the slots from lo: it must beat the best
+            # G less the prefix's cost (the whole best G, as before, pruned far less)
+            target = _target(best, unit, integral, prefix_units)
+            left = None if state_budget is None else state_budget - expanded
+            search = _Search(restricted, root, bound, search_width, target, deadline, state_budget=left)
             try:
                 found, _, _, more = search.run()
-            except _Expired:
+            except (_Expired, SolverTimeout):  # past the deadline or the states left
                 return LocalResult(actions, best, improvements, searches, expanded, True)
             searches += 1
             expanded += more
@@ -136,4 +184,9 @@ def improve(
                     continue
             stale += 1
             if stale >= len(windows):
-                return LocalResult(actions, best, improvements, searches, expanded, False)
+                if (deadline is None and state_budget is None) or scale >= MAX_SCALE:
+                    return LocalResult(actions, best, improvements, searches, expanded, False)
+                # a budget is left: the same moves with wider beams (the DQN's plan is often the
+                # incumbent, and the budget is there to improve it)
+                scale, stale = 2 * scale, 0
+                break
