@@ -14,9 +14,9 @@ better plan is returned (benchmarks/best_plans.py --restarts found four better p
 auto from a deviated state).
 
 `improve` cycles windows (whole route at radius 0, i.e. the schedule alone; restarts from late slots,
-the cheapest, to early ones; sliding windows of growing radius; restarts of wider beams) until a
-cycle brings nothing (with a budget: at MAX_SCALE times the widths), the deadline passes or the state
-budget is spent. Every move is deterministic.
+the cheapest, to early ones; sliding windows of growing radius) until a cycle brings nothing (with
+a budget left, the cycle again at doubled widths, up to MAX_SCALE times), the deadline passes or the
+state budget is spent. Every move is deterministic.
 """
 
 from __future__ import annotations
@@ -35,16 +35,18 @@ from twin.model import Model, State
 
 # States kept per slot in a corridor search: a corridor holds few cells, so few states suffice.
 CORRIDOR_WIDTH = 400
-# Windows of this share of the slots left, slid by half their length; radius 1, then 2, then 3.
-WINDOW_FRACTIONS = (0.25, 0.5)
+# Windows of this share of the slots left (the whole rest first: paper-5-k3 572.67 -> 572 at radius 1
+# there in 0.3 s, which no window of a quarter or half found), slid by half their length; radius 1, 2, 3.
+WINDOW_FRACTIONS = (1.0, 0.5, 0.25)
 RADII = (1, 2, 3)
 # Restarts: the beam over the whole twin from the plan's state in slot lo, pruned by the best G, from
-# SUFFIX_STARTS slots spread over the rest (the latest first), at each of these widths in turn.
+# SUFFIX_STARTS slots spread over the rest (the latest first), of this width (times the scale).
 SUFFIX_STARTS = 8
-SUFFIX_WIDTHS = (400, 1600, 6400)
+SUFFIX_WIDTH = 400
 # After a fruitless cycle with a deadline or state budget left, the cycle again at twice the widths,
-# up to this multiple (corridors of 3200 states, restarts of 51,200).
-MAX_SCALE = 8
+# up to this multiple (corridors and restarts of 6400 states); the corridors widen with the restarts
+# (paper-5-k3: 572.67 -> 568.33 by corridors of 800 states, none of 400)
+MAX_SCALE = 16
 
 
 @dataclass
@@ -82,19 +84,15 @@ def corridor_model(model: Model, first_slot: int, route: np.ndarray, lo: int, hi
 
 
 def _windows(first_slot: int, tau: int, scale: int = 1) -> list[tuple[int, int, int | None, int | None]]:
-    """(lo, hi, radius, width) of one cycle: the schedule alone, the suffixes at the narrowest
-    SUFFIX_WIDTHS, the sliding corridor windows, then the suffixes at the wider ones. radius None is a
-    suffix (the whole twin from lo, its own width); width None, the corridor's."""
+    """(lo, hi, radius, width) of one cycle: the schedule alone, the restarts (latest first), then
+    the sliding corridor windows. radius None is a restart (the whole twin from lo, its beam of
+    SUFFIX_WIDTH * scale); width None, a corridor (the caller's width * scale)."""
     span = tau - first_slot + 1
     found: list[tuple[int, int, int | None, int | None]] = [(first_slot, tau, 0, None)]
-
-    def suffixes(width: int) -> None:
-        # the latest first: the shortest are the cheapest (paper-5-k1: 0.07 s from slot 76)
-        step = max(1, span // SUFFIX_STARTS)
-        for lo in range(first_slot + (SUFFIX_STARTS - 1) * step, first_slot - 1, -step):
-            found.append((lo, tau, None, width))
-
-    suffixes(SUFFIX_WIDTHS[0] * scale)
+    # the latest first: the shortest are the cheapest (paper-5-k1: 0.07 s from slot 76)
+    step = max(1, span // SUFFIX_STARTS)
+    for lo in range(first_slot + (SUFFIX_STARTS - 1) * step, first_slot - 1, -step):
+        found.append((lo, tau, None, SUFFIX_WIDTH * scale))
     for radius in RADII:
         for fraction in WINDOW_FRACTIONS:
             length = max(4, int(round(span * fraction)))
@@ -103,8 +101,6 @@ def _windows(first_slot: int, tau: int, scale: int = 1) -> list[tuple[int, int, 
                 found.append((lo, min(tau, lo + length - 1), radius, None))
                 if lo + length - 1 >= tau:
                     break
-    for width in SUFFIX_WIDTHS[1:]:
-        suffixes(width * scale)
     return found
 
 
