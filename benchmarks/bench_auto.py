@@ -4,7 +4,8 @@ beam search and the DQN of docs/figures.
 Run: .venv/bin/python benchmarks/bench_auto.py [--plan-seconds S] [--only NAME ...]
 Prints, one line per instance: auto's G, which candidate won, its seconds (the shipped DQN's load
 included), the shipped DQN's own G where there is one; the figures' DQN and
-bound (the beam search's G, or the exact optimum where the bound method is exact) beside it, the
+bound (the beam search's G, or the exact optimum where the bound method is exact; the figures of
+commit ISSUE_FIGURES, read with git) beside it, the
 better of the two, and whether auto is at least as good (>=) or strictly better (>), and the best
 G known (benchmarks/results/best_plans.json, each plan replayed in the twin). Times are
 wall clock on whatever else the machine is running: `uptime` is printed first.
@@ -14,8 +15,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -30,17 +33,23 @@ from twin.scenario import load_scenario  # noqa: E402
 FIELDS = {"examples/field-15x15.yaml": None, "examples/field-30x30.yaml": None}
 
 
-def figures() -> dict[str, dict]:
-    """Per preset: the DQN's G, the bound's G and method in docs/figures/fig5*.csv."""
+# The commit whose docs/figures the issue was measured on (their beam search and DQN): read from git,
+# the worktree's own figures (regenerated since, with other columns) are not the reference.
+ISSUE_FIGURES = "3e77f14"
+
+
+def figures(revision: str = ISSUE_FIGURES) -> dict[str, dict]:
+    """Per preset: the DQN's G, the bound's G and method in docs/figures/fig5*.csv of `revision`."""
     rows = {}
     for name in ("fig5a", "fig5b", "fig5c"):
-        with open(ROOT / "docs" / "figures" / f"{name}.csv") as f:
-            for row in csv.DictReader(f):
-                rows[row["scenario"]] = {
-                    "dqn": float(row["DQN"]),
-                    "bound": float(row["bound"]),
-                    "method": row["bound method"],
-                }
+        path = f"{revision}:docs/figures/{name}.csv"
+        text = subprocess.run(["git", "show", path], cwd=ROOT, capture_output=True, text=True, check=True)
+        for row in csv.DictReader(io.StringIO(text.stdout)):
+            rows[row["scenario"]] = {
+                "dqn": float(row["DQN"]),
+                "bound": float(row["bound"]),
+                "method": row["bound method"],
+            }
     return rows
 
 

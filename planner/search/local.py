@@ -13,10 +13,10 @@ the beam's width goes to plans that leave the route in any slot from lo on, and 
 better plan is returned (benchmarks/best_plans.py --restarts found four better plans this way, with
 auto from a deviated state).
 
-`improve` cycles windows (whole route at radius 0, i.e. the schedule alone; restarts from late slots,
-the cheapest, to early ones; sliding windows of growing radius) until a cycle brings nothing (with
-a budget left, the cycle again at doubled widths, up to MAX_SCALE times), the deadline passes or the
-state budget is spent. Every move is deterministic.
+`improve` cycles windows (whole route at radius 0, i.e. the schedule alone; sliding windows of radius
+1; restarts from late slots, the cheapest, to early ones; windows of radius 2 and 3) until a cycle
+brings nothing (with a budget left, the cycle again at doubled widths, up to MAX_SCALE times), the
+deadline passes or the state budget is spent. Every move is deterministic.
 """
 
 from __future__ import annotations
@@ -84,15 +84,12 @@ def corridor_model(model: Model, first_slot: int, route: np.ndarray, lo: int, hi
 
 
 def _windows(first_slot: int, tau: int, scale: int = 1) -> list[tuple[int, int, int | None, int | None]]:
-    """(lo, hi, radius, width) of one cycle: the schedule alone, the restarts (latest first), then
-    the sliding corridor windows. radius None is a restart (the whole twin from lo, its beam of
-    SUFFIX_WIDTH * scale); width None, a corridor (the caller's width * scale)."""
+    """(lo, hi, radius, width) of one cycle: the schedule alone, the corridor windows of radius 1
+    (the cheapest), the restarts (latest first), then the windows of the larger radii. radius None is
+    a restart (the whole twin from lo, its beam of SUFFIX_WIDTH * scale); width None, a corridor (the
+    caller's width * scale)."""
     span = tau - first_slot + 1
     found: list[tuple[int, int, int | None, int | None]] = [(first_slot, tau, 0, None)]
-    # the latest first: the shortest are the cheapest (paper-5-k1: 0.07 s from slot 76)
-    step = max(1, span // SUFFIX_STARTS)
-    for lo in range(first_slot + (SUFFIX_STARTS - 1) * step, first_slot - 1, -step):
-        found.append((lo, tau, None, SUFFIX_WIDTH * scale))
     for radius in RADII:
         for fraction in WINDOW_FRACTIONS:
             length = max(4, int(round(span * fraction)))
@@ -101,6 +98,11 @@ def _windows(first_slot: int, tau: int, scale: int = 1) -> list[tuple[int, int, 
                 found.append((lo, min(tau, lo + length - 1), radius, None))
                 if lo + length - 1 >= tau:
                     break
+        if radius == RADII[0]:
+            # the latest first: the shortest are the cheapest (paper-5-k1: 0.07 s from slot 76)
+            step = max(1, span // SUFFIX_STARTS)
+            for lo in range(first_slot + (SUFFIX_STARTS - 1) * step, first_slot - 1, -step):
+                found.append((lo, tau, None, SUFFIX_WIDTH * scale))
     return found
 
 
