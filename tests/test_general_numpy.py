@@ -19,6 +19,8 @@ from twin.generator import generate_scenario
 from twin.model import Model
 
 ATOL = 1e-5
+# The numpy forward runs in float64: against torch's float64 forward only rounding differs
+ATOL_FLOAT64 = 1e-9
 
 
 def random_states(model: Model, rng: np.random.Generator, count: int) -> list:
@@ -32,19 +34,32 @@ def random_states(model: Model, rng: np.random.Generator, count: int) -> list:
     return states
 
 
+def float64_copy(network: GeneralNetwork) -> GeneralNetwork:
+    copy = GeneralNetwork(network.config)
+    copy.load_state_dict(network.state_dict())
+    return copy.double().eval()
+
+
 def assert_same_scores(network: GeneralNetwork, seeds: range) -> None:
+    """Within rounding of torch's float64 forward, and within float32's rounding of the float32
+    forward (1e-5 of the largest score's magnitude, at least 1e-5)."""
     network.eval()
     fast = NumpyGeneralNetwork(network)
+    exact = float64_copy(network)
     rng = np.random.default_rng(0)
     for seed in seeds:
         model = Model(generate_scenario(seed))
         encoder = StateEncoder(model)
         for state in random_states(model, rng, 12):
+            inputs = state_tensors(encoder, state)
             with torch.inference_mode():
-                expected = network(*state_tensors(encoder, state))[0].numpy()
+                expected = network(*inputs)[0].numpy()
+                expected64 = exact(*(x if x.dtype == torch.bool else x.double() for x in inputs))[0].numpy()
             got = fast(*encoder.encode(state))
             assert got.shape == expected.shape == (5, model.num_nodes + 1)
-            np.testing.assert_allclose(got, expected, rtol=0, atol=ATOL)
+            np.testing.assert_allclose(got, expected64, rtol=0, atol=ATOL_FLOAT64)
+            scale = max(1.0, float(np.abs(expected).max()))
+            np.testing.assert_allclose(got, expected, rtol=0, atol=ATOL * scale)
 
 
 @pytest.mark.parametrize(

@@ -151,7 +151,10 @@ class NumpyGeneralNetwork:
         self.pair_context = _Linear(network.pair_context)
         self.pair_move = _Linear(network.pair_move)
         self.pair_features = _Linear(network.pair_features)
-        self.pair_out = _sequence(network.pair_out)
+        pair_out = _sequence(network.pair_out)
+        if len(pair_out) != 2 or pair_out[0] is not _relu or not isinstance(pair_out[1], _Linear):
+            raise TypeError("the numpy forward runs pair_out as ReLU then Linear only")
+        self.pair_out_linear = pair_out[1]
         self.none_head = _sequence(network.none_head)
 
     def is_current(self, network: nn.Module) -> bool:
@@ -172,7 +175,13 @@ class NumpyGeneralNetwork:
             + (self.pair_context(ctx)[None, :] + self.pair_move(move))[:, None, :]
             + self.pair_features(pairs)
         )  # (5, M, w)
-        node_scores = _run(self.pair_out, hidden)[..., 0]  # (5, M)
-        none_in = np.concatenate([np.broadcast_to(ctx, (move.shape[0], ctx.shape[0])), move], axis=1)
+        active = _relu(hidden)  # pair_out's ReLU, and what the (move, nobody) head pools
+        node_scores = self.pair_out_linear(active)[..., 0]  # (5, M)
+        # one unpadded state: every node is valid, so the pools over the valid nodes are over all
+        pair_mean = np.add.reduce(active, axis=1) * (1.0 / m)
+        pair_peak = active.max(axis=1) if m else np.zeros_like(move)  # torch: 0 with no valid node
+        none_in = np.concatenate(
+            [np.broadcast_to(ctx, (move.shape[0], ctx.shape[0])), move, pair_mean, pair_peak], axis=1
+        )
         none_scores = _run(self.none_head, none_in)  # (5, 1)
         return np.concatenate([none_scores, node_scores], axis=1)
