@@ -49,6 +49,8 @@ UAV_FEATURES = 10
 MOVE_FEATURES = 8
 PAIR_FEATURES = 9
 FAR_CELLS = 4.0  # "no such cell in reach", in CELLS_SCALE units
+NONE = np.int32(2**30)  # `_reach`'s "no cell" before the cap at FAR_CELLS
+CHEAP_HEAD = 12  # the cheapest cells per node looked at first for the cheapest update in reach
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,12 @@ class GeneralConfig:
         return cls(**data)
 
 
+def _sends(battery: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """Updates a battery pays at `cost` quanta each (inf: none), up to SENDS_CAP, scaled to 0..1.
+    floor(a / b) is a // b for these whole counts (far below 2**53) at a fraction of its cost."""
+    return np.minimum(np.floor(battery / cost), SENDS_CAP) / SENDS_CAP
+
+
 class StateEncoder:
     """`encode_state` for one scenario, its tables read once (`Model`'s, as numpy arrays)."""
 
@@ -93,30 +101,80 @@ class StateEncoder:
             np.abs(self.node_x - self.final[0]) + np.abs(self.node_y - self.final[1])
         ) / CELLS_SCALE
         cx, cy = model.cell_x, model.cell_y
-        self.cell_distance = np.abs(cx[:, None] - cx[None, :]) + np.abs(cy[:, None] - cy[None, :])
+        # int32 tables: half the bytes of int64 for every gather and compare of `_reach`
+        cell_distance = np.abs(cx[:, None] - cx[None, :]) + np.abs(cy[:, None] - cy[None, :])
+        self.cell_distance = cell_distance.astype(np.int32)
+        # slots from an origin (row) to L_f through each cell (column)
+        self.via_final = (cell_distance + model.distance_to_final[None, :]).astype(np.int32)
         # a send needs the UAV in the cell before it arrives at L_f: L_f itself never sends
         self.sending_cell = np.arange(model.num_cells) != model.final_index
+        sending = np.flatnonzero(self.sending_cell)
+        # per node, the sending cells by the quanta an update costs there, cheapest first: the
+        # cheapest update in reach is the first of them in reach
+        by_quanta = np.argsort(self.quanta[sending].T, axis=1, kind="stable")  # (M, sending cells)
+        self.cheap_cells = sending[by_quanta]
+        self.cheap_quanta = np.take_along_axis(self.quanta[sending].T, by_quanta, axis=1)
+        self.cheap_head = np.ascontiguousarray(self.cheap_cells[:, :CHEAP_HEAD])
+        self._later = np.arange(1 + NUM_MOVES) == 0  # _reach's rows: this cell, then the next cells
+        self._payable_for: bytes | None = None  # the battery `_payable` was made for
+        self._payable: tuple[np.ndarray, ...] = ()
+
+    def _payable_cells(self, battery: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The sending cells each node's battery pays an update from, all nodes' in one flat array:
+        (cells, the index where each node's run starts, whether it has any). Kept while the battery
+        does not change (it changes on a send only)."""
+        key = battery.tobytes()
+        if key != self._payable_for:
+            payable = self.sending_cell[:, None] & (self.quanta <= battery[None, :])  # (cells, M)
+            node, cell = np.nonzero(payable.T)  # by node, then cell
+            counts = np.bincount(node, minlength=payable.shape[1])
+            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+            # reduceat reads one element at a run's start even when the run is empty: a last
+            # column that is never in reach, and the empty runs set to inf after
+            self._payable = (np.append(cell, 0), starts, counts > 0)
+            self._payable_for = key
+        return self._payable
 
     def _reach(
-        self, origins: np.ndarray, slots_left: int, battery: np.ndarray, later: bool
+        self, origins: np.ndarray, slots_left: np.ndarray, battery: np.ndarray, later: np.ndarray
     ) -> tuple[np.ndarray, ...]:
         """Per origin cell (the UAV there with `slots_left` = tau - n + 1 slots from its slot n) and
         node, over the cells it can still send from on a way to L_f (`later`: from slot n + 1 on):
         (cells to the nearest cell the node's battery pays an update from, the detour to it in slots,
-        the fewest quanta an update costs in reach). Shapes (len(origins), M); FAR_CELLS or inf when
-        there is no such cell."""
+        the fewest quanta an update costs in reach). `slots_left` and `later` are per origin; shapes
+        (len(origins), M); FAR_CELLS or inf when there is no such cell."""
         model = self.model
+        m = self.quanta.shape[1]
         dist = self.cell_distance[origins]  # (K, cells)
-        if later:
-            dist = np.maximum(dist, 1)  # at the origin itself: one slot of I first
-        via = dist + model.distance_to_final[None, :]  # slots from the origin to L_f through each cell
-        reach = (via <= slots_left) & self.sending_cell[None, :]
-        payable = reach[:, :, None] & (self.quanta[None, :, :] <= battery[None, None, :])  # (K, cells, M)
-        far = FAR_CELLS * CELLS_SCALE
-        to_payable = np.where(payable, dist[:, :, None], np.inf).min(axis=1)  # (K, M)
-        detour = np.where(payable, via[:, :, None], np.inf).min(axis=1)
-        detour = detour - model.distance_to_final[origins][:, None]
-        cheapest = np.where(reach[:, :, None], self.quanta[None, :, :], np.inf).min(axis=1)
+        via = self.via_final[origins]  # slots from the origin to L_f through each cell
+        rows = np.flatnonzero(later)
+        dist[rows, origins[rows]] = 1  # at the origin itself: one slot of I first
+        via[rows, origins[rows]] += 1
+        limit = slots_left.astype(np.int32)[:, None]
+        far = int(FAR_CELLS * CELLS_SCALE)
+        cells, starts, has_any = self._payable_cells(battery)
+        via_payable = np.take(via, cells, axis=1)
+        out_of_reach = via_payable > limit
+        out_of_reach[:, -1] = True  # the last column is no cell
+        # min over the payable cells in reach, NONE elsewhere: then capped at `far` as FAR_CELLS
+        to_payable = np.minimum.reduceat(
+            np.where(out_of_reach, NONE, np.take(dist, cells, axis=1)), starts, axis=1
+        )
+        detour = np.minimum.reduceat(np.where(out_of_reach, NONE, via_payable), starts, axis=1)
+        to_payable[:, ~has_any] = NONE
+        detour[:, ~has_any] = NONE
+        detour -= model.distance_to_final[origins].astype(np.int32)[:, None]
+        # the cheapest update in reach: the first cell in reach of the node's cheapest-first list,
+        # looked for among its first few cells, then in the whole list where none of them is
+        in_reach = via[:, self.cheap_head] <= limit[:, :, None]  # (K, M, CHEAP_HEAD)
+        first = in_reach.argmax(axis=2)
+        found = in_reach.any(axis=2)
+        if not found.all():
+            ks, js = np.nonzero(~found)
+            whole = via[ks[:, None], self.cheap_cells[js]] <= limit[ks]  # (pairs, sending cells)
+            first[ks, js] = whole.argmax(axis=1)
+            found[ks, js] = whole[np.arange(len(ks)), first[ks, js]]
+        cheapest = np.where(found, self.cheap_quanta[np.arange(m)[None, :], first], np.inf)
         return np.minimum(to_payable, far), np.minimum(detour, far), cheapest
 
     def encode(self, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -133,14 +191,19 @@ class StateEncoder:
         dx, dy = self.node_x - ux, self.node_y - uy
         dist = np.abs(dx) + np.abs(dy)
         next_cells = model.next_cell[cell]  # (5,)
-        sends_next = np.minimum(battery[None, :] // self.quanta[next_cells], SENDS_CAP) / SENDS_CAP  # (5, M)
+        sends_next = _sends(battery[None, :], self.quanta[next_cells])  # (5, M)
         here = self.quanta[cell]
         # where the battery can still pay: from this cell (later slots) and from each next cell
-        to_payable, detour, cheapest_later = self._reach(np.array([cell]), slots_left, battery, later=True)
-        next_to_payable, next_detour, next_cheapest = self._reach(
-            next_cells, slots_left - 1, battery, later=False
+        # one _reach for this cell (later slots) and the next cells (from the next slot)
+        reach = self._reach(
+            np.concatenate([[cell], next_cells]),
+            np.array([slots_left] + [slots_left - 1] * NUM_MOVES),
+            battery,
+            self._later,
         )
-        cheapest_later = cheapest_later[0]
+        to_payable, detour, cheapest = (r[:1] for r in reach)
+        next_to_payable, next_detour, next_cheapest = (r[1:] for r in reach)
+        cheapest_later = cheapest[0]
         can_send = battery >= here
         after_send = np.where(can_send, battery - here, 0.0)
         nodes = np.empty((m, NODE_FEATURES), dtype=np.float32)
@@ -163,8 +226,8 @@ class StateEncoder:
         # the energy an update costs here, in what the battery still pays and against the cheapest
         # update still in reach: sending here spends what would pay for later, cheaper ones
         nodes[:, 20] = np.minimum(here / np.maximum(battery, 1.0), 2.0) / 2.0
-        nodes[:, 21] = np.minimum(battery // cheapest_later, SENDS_CAP) / SENDS_CAP  # 0 when none in reach
-        nodes[:, 22] = np.minimum(after_send // cheapest_later, SENDS_CAP) / SENDS_CAP
+        nodes[:, 21] = _sends(battery, cheapest_later)  # 0 when none in reach
+        nodes[:, 22] = _sends(after_send, cheapest_later)
         nodes[:, 23] = np.clip(np.log(here / np.minimum(cheapest_later, 1e6)), -3.0, 3.0) / 3.0
         nodes[:, 24] = to_payable[0] / CELLS_SCALE
         nodes[:, 25] = detour[0] / SLOTS_SCALE
@@ -211,7 +274,7 @@ class StateEncoder:
         pairs[:, :, 5] = np.clip(next_to_payable - to_payable, -1.0, 1.0)  # closing in on it, or not
         pairs[:, :, 6] = next_detour / SLOTS_SCALE
         pairs[:, :, 7] = next_to_payable < FAR_CELLS * CELLS_SCALE
-        pairs[:, :, 8] = np.minimum(battery[None, :] // next_cheapest, SENDS_CAP) / SENDS_CAP
+        pairs[:, :, 8] = _sends(battery[None, :], next_cheapest)
         return nodes, uav, moves, pairs
 
 
