@@ -10,7 +10,8 @@ best known, a fixed state budget), the distance baseline's G and the random walk
 episodes. Held-out scenarios come from generator seeds 0..N-1; training used seeds from 1,000,000
 and validation from 2,000,000 (planner/learning/general_train.py), so none was seen in training.
 Then the acceptance targets, and the decision time per slot (p50, p99) on an 8-node 20 x 20 field:
-the policy's (the numpy forward) and, in the same run, the torch forward's it replaced.
+the policy's (the numpy forward, the fast encoder) and, in the same run, twice, the torch forward's
+and the reference encoder's (tests/test_general_encoder.py) they replaced.
 Rows go to benchmarks/results/bench_general.csv. Times are wall clock on a shared machine:
 `uptime` is printed first.
 """
@@ -27,9 +28,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # the reference encoder, the baseline of the fast one
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from test_general_encoder import ReferenceEncoder  # noqa: E402
 
 from planner.learning.general import (  # noqa: E402
     SHIPPED_GENERAL,
@@ -96,6 +99,14 @@ class TorchForwardPolicy(GeneralPolicy):
         if self._encoder.model.arrived(state):
             return self._encoder.model.encode_action("I", 0)
         return greedy_general_action(self.network, self._encoder, state)
+
+
+class ReferenceEncoderPolicy(GeneralPolicy):
+    """The general policy encoding states with the straightforward encoder the tables replaced."""
+
+    def reset(self, model, seed=None):
+        super().reset(model, seed)
+        self._encoder = ReferenceEncoder(model)
 
 
 def decision_times_ms(policy: GeneralPolicy, episodes: int = 5) -> tuple[list[float], list[float]]:
@@ -168,12 +179,12 @@ def main() -> int:
                     flush=True,
                 )
         report(rows)
-    for name, timed in (
+    baselines = (
         ("torch forward", TorchForwardPolicy(policy.network, policy.metadata)),
-        ("numpy forward (the policy's)", policy),
-        ("torch forward", TorchForwardPolicy(policy.network, policy.metadata)),
-        ("numpy forward (the policy's)", policy),
-    ):
+        ("numpy forward, reference encoder", ReferenceEncoderPolicy(policy.network, policy.metadata)),
+        ("numpy forward, fast encoder (the policy's)", policy),
+    )
+    for name, timed in baselines + baselines:
         times, cpu_times = decision_times_ms(timed)
         print(
             f"decision time per slot, 8 nodes on 20 x 20 ({len(times)} slots), {name}: "
