@@ -33,8 +33,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner.policies.base import run_episode  # noqa: E402
 from planner.policies.baselines import DistancePolicy, RandomWalkPolicy  # noqa: E402
+from planner.search.bounds import RELAXED_TABLE_ENTRIES  # noqa: E402
 from planner.search.lower_bound import (  # noqa: E402
     DEFAULT_STATE_BUDGET,
+    OFFLINE_BUNDLE_STEPS,
+    OFFLINE_SEARCH_ENTRIES,
+    WIDE_EVALUATIONS,
     WIDE_TABLE_ENTRIES,
     certified_lower_bound,
     gap,
@@ -111,6 +115,8 @@ def certified_row(
     budget: int,
     plans: dict | None = None,
     entries: int = WIDE_TABLE_ENTRIES,
+    bundle_steps: int = 0,
+    search_entries: int = RELAXED_TABLE_ENTRIES,
 ) -> list:
     """[scenario, best G, method, lower bound, bound method, gap, seconds] of one instance."""
     model = Model(PRESETS[name])
@@ -119,7 +125,14 @@ def certified_row(
     if width is not None:
         candidates["beam"] = solve_beam(model, width=width).sum_aoi
     method, best = min(candidates.items(), key=lambda kv: kv[1])
-    found = certified_lower_bound(model, state_budget=budget, upper_bound=best, wide_entries=entries)
+    found = certified_lower_bound(
+        model,
+        state_budget=budget,
+        upper_bound=best,
+        wide_entries=entries,
+        wide_bundle_steps=bundle_steps,
+        search_entries=search_entries,
+    )
     if found.method == "exact":  # the search finished: its value is the optimum
         if found.value < best - 1e-9:
             method, best = "exact", found.value
@@ -175,7 +188,16 @@ def certified_table(args) -> list[list]:
     for name in names("paper-3-") + names("paper-4-") + names("paper-5-"):
         if args.instances and name not in args.instances:
             continue
-        row = certified_row(name, known.get(name, {}), width, args.bound_states, plans, args.bound_entries)
+        row = certified_row(
+            name,
+            known.get(name, {}),
+            width,
+            args.bound_states,
+            plans,
+            args.bound_entries,
+            args.bound_bundle,
+            args.search_entries,
+        )
         rows.append(row)
         print(
             f"{row[0]:<16} {row[1]:9.2f}  {row[2]:<32} {row[3]:11.2f}  {row[4]:<10} "
@@ -197,6 +219,9 @@ def markdown(rows: list[list], args) -> str:
     lines = [
         f"Certified lower bounds (benchmarks/bench_solver.py --only certified --bound-states "
         f"{args.bound_states} --bound-entries {args.bound_entries}"
+        f"{f' --bound-bundle {args.bound_bundle}' if args.bound_bundle else ''}"
+        f"{'' if args.search_entries == RELAXED_TABLE_ENTRIES else ' --search-entries '}"
+        f"{'' if args.search_entries == RELAXED_TABLE_ENTRIES else args.search_entries}"
         f"{' --figures ' + _shown(args.figures) if args.figures else ''}"
         f"{' --plans ' + _shown(args.plans) if args.plans else ''}"
         f"{' --known-g ' + ' '.join(_shown(p) for p in args.known_g) if args.known_g else ''}"
@@ -237,6 +262,23 @@ def main(argv: list[str] | None = None) -> int:
         default=WIDE_TABLE_ENTRIES,
         help="entries of the wide root dual relaxation's one-slot table: a larger AoI cap, tighter "
         f"where ages grow long, slower (default {WIDE_TABLE_ENTRIES:,})",
+    )
+    parser.add_argument(
+        "--bound-bundle",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="certified table: maximise the wide dual's prices by STEPS of the cutting-plane ascent "
+        f"instead of the {WIDE_EVALUATIONS}-table climb (tighter, slower: {OFFLINE_BUNDLE_STEPS} for "
+        "the shipped table; default 0, the climb)",
+    )
+    parser.add_argument(
+        "--search-entries",
+        type=int,
+        default=RELAXED_TABLE_ENTRIES,
+        help="certified table: entries of the one-slot tables of the bound search's dual bound "
+        f"(default {RELAXED_TABLE_ENTRIES:,}, the searches' own; {OFFLINE_SEARCH_ENTRIES:,} for the shipped "
+        "table: a tighter search bound, tau x 3 tables x 4 bytes each)",
     )
     parser.add_argument(
         "--figures",

@@ -10,7 +10,7 @@ from test_solver import exhaustive_cost_to_go, reachable_states, small_scenarios
 
 from planner.policies.base import run_episode
 from planner.policies.baselines import DistancePolicy
-from planner.search.bounds import LowerBound, cost_units
+from planner.search.bounds import LowerBound, _RelaxedProblem, cost_units
 from planner.search.lower_bound import certified_lower_bound, certify, gap, meets
 from planner.search.lower_bound_nodes import NodeBound
 from planner.search.solver import solve_beam, solve_exact
@@ -25,17 +25,28 @@ def no_update_g(model: Model) -> float:
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    small_scenarios(), st.sampled_from([0, 1, 5, 30, None]), st.booleans(), st.sampled_from([40, 2_500_000])
+    small_scenarios(),
+    st.sampled_from([0, 1, 5, 30, None]),
+    st.booleans(),
+    st.sampled_from([40, 2_500_000]),
+    st.sampled_from([0, 4]),
 )
-def test_lower_bound_never_exceeds_the_exact_optimum(scenario, budget, pruned_by_poor_plan, wide_entries):
+def test_lower_bound_never_exceeds_the_exact_optimum(
+    scenario, budget, pruned_by_poor_plan, wide_entries, bundle_steps
+):
     """Every source (relaxation at budget 0, a search stopped after a few states, the finished
-    search, the wide dual with its cap binding or not) is sound; a one-state beam and a poor
-    incumbent leave the search real work to do."""
+    search, the wide dual with its cap binding or not, its prices climbed or by cutting planes) is
+    sound; a one-state beam and a poor incumbent leave the search real work to do."""
     model = Model(scenario)
     optimum = exhaustive_cost_to_go(model)(model.initial_state())
     upper = no_update_g(model) if pruned_by_poor_plan else None
     found = certified_lower_bound(
-        model, state_budget=budget, upper_bound=upper, beam_width=1, wide_entries=wide_entries
+        model,
+        state_budget=budget,
+        upper_bound=upper,
+        beam_width=1,
+        wide_entries=wide_entries,
+        wide_bundle_steps=bundle_steps,
     )
     assert found.value <= optimum + 1e-9
     assert found.method in ("exact", "search", "relaxation")
@@ -150,3 +161,48 @@ def test_dual_climb_stopped_after_some_tables_is_sound_and_grows_with_them(
 
     fewer, more, unlimited = dual(evaluations), dual(evaluations + 2), dual(None)
     assert fewer <= more <= unlimited <= optimum + 1e-6 * max(1.0, optimum)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios(), st.integers(20, 400), st.integers(1, 8))
+def test_dual_by_cutting_planes_is_sound_and_no_weaker_than_its_common_price(scenario, entries, steps):
+    """The root dual with its prices from the cutting-plane ascent (the offline table's): never
+    above the optimum, and at least the common price it starts from."""
+    model = Model(scenario)
+    optimum = exhaustive_cost_to_go(model)(model.initial_state())
+    weights, unit, _ = cost_units(model)
+    root = model.initial_state()
+
+    def dual(**how) -> float:
+        return (
+            LowerBound(model, weights).add_dual(root, refine=True, table_entries=entries, keep=False, **how)
+            * unit
+        )
+
+    common, ascent = dual(evaluations=0), dual(bundle_steps=steps)
+    assert common - 1e-9 <= ascent <= optimum + 1e-6 * max(1.0, optimum)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios(), st.lists(st.floats(0.0, 8.0), min_size=6, max_size=6))
+def test_route_quanta_is_a_supergradient_of_the_dual(scenario, prices):
+    """f(mu') <= f(mu) + (quanta spent on mu's route - quanta left) . (mu' - mu): the cut the
+    ascent builds its model from holds at other prices."""
+    model = Model(scenario)
+    weights, _, _ = cost_units(model)
+    bound = LowerBound(model, weights)
+    root = model.initial_state()
+    caps = np.minimum(model.aoi_max, 4)
+    relaxed = _RelaxedProblem(model, bound.weights, caps)
+    cell = np.array([model.cell_index(root.cell)])
+    spare = np.asarray(root.battery, dtype=np.float64)
+    m = model.num_nodes
+    mu, other = np.array(prices[:m]), np.array(prices[3 : 3 + m])
+
+    def dual(p: np.ndarray) -> tuple[float, list]:
+        tables = relaxed.solve(p, 1, None, keep=True)
+        return float(relaxed.lookup(tables[0], cell, np.asarray(root.aoi)[None, :])[0]) - p @ spare, tables
+
+    at, tables = dual(mu)
+    slope = relaxed.route_quanta(mu, tables, root) - spare
+    assert dual(other)[0] <= at + slope @ (other - mu) + 1e-2

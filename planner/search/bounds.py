@@ -20,6 +20,15 @@ DUAL_SEARCH_STEPS = 7
 DUAL_NODE_STEP_LOG2 = 0.5
 DUAL_NODE_STEP_MIN_LOG2 = 1.0 / 16
 DUAL_SPREAD = (0.7, 1.4)
+# The prices' cutting-plane ascent (`add_dual(bundle_steps=...)`): each table's route gives a
+# supergradient of the dual (quanta used - quanta left); the next prices maximise the cuts' model on
+# a grid of this many points per node over prices x (1 +- delta), delta halved when a step does not
+# improve, from BUNDLE_FIRST_DELTA down to BUNDLE_MIN_DELTA. Only up to BUNDLE_MAX_NODES prices
+# (the grid has BUNDLE_GRID^M points).
+BUNDLE_GRID = 25
+BUNDLE_FIRST_DELTA = 0.5
+BUNDLE_MIN_DELTA = 1.0 / 512
+BUNDLE_MAX_NODES = 3
 # Float tolerance for costs with irrational weights; stored float32 tables are kept below the truth
 # by this much plus 2^-20 of their value (float32 rounds within 2^-24).
 FLOAT_RTOL = 1e-9
@@ -152,6 +161,7 @@ class LowerBound:
         keep: bool = True,
         evaluations: int | None = None,
         first_step_log2: float = DUAL_NODE_STEP_LOG2,
+        bundle_steps: int = 0,
     ) -> float:
         """Build the dual tables for states after `root`, with mu maximising the bound at `root`:
         one price for all nodes; with `refine`, prices refined node by node, and more tables at
@@ -159,7 +169,10 @@ class LowerBound:
         Returns the dual bound at `root` itself (cost units, -inf if the cap leaves nothing to
         relax); `keep` False builds no tables (only that value), `table_entries` sizes the cap.
         `evaluations` caps the tables the node-by-node climb solves (every price gives a valid
-        bound, so stopping early only loses tightness), from factors 2^`first_step_log2`."""
+        bound, so stopping early only loses tightness), from factors 2^`first_step_log2`.
+        `bundle_steps` > 0 (with `refine`, up to BUNDLE_MAX_NODES nodes) replaces the climb by as
+        many steps of the cutting-plane ascent (`_bundle`): each keeps one slot's tables at a time
+        for its route, memory tau x `table_entries` float32."""
         model = self.model
         cap = max(1, int(round((table_entries / model.num_cells) ** (1.0 / self.m))))
         caps = np.minimum(model.aoi_max, cap)
@@ -181,6 +194,16 @@ class LowerBound:
 
         best, mu = self._common_price(lambda mu: value(mu, climbing=False))
         step = first_step_log2 if refine and self.m > 1 else 0.0
+        if refine and bundle_steps > 0 and 1 < self.m <= BUNDLE_MAX_NODES:
+            root_aoi = np.asarray(root.aoi)[None, :]
+
+            def value_and_slope(mu: np.ndarray) -> tuple[float, np.ndarray]:
+                tables = relaxed.solve(mu, root.slot, deadline, keep=True)
+                at = float(relaxed.lookup(tables[0], root_cell, root_aoi)[0]) - float(mu @ spare)
+                return at, relaxed.route_quanta(mu, tables, root) - spare
+
+            best, mu = _bundle(value_and_slope, best, mu, bundle_steps)
+            step = 0.0
         # then multiplicative coordinate ascent, one node's price at a time
         try:
             while step >= DUAL_NODE_STEP_MIN_LOG2:
@@ -248,6 +271,36 @@ class LowerBound:
         return bound
 
 
+def _bundle(value_and_slope, best: float, mu: np.ndarray, steps: int) -> tuple[float, np.ndarray]:
+    """(the best dual value, its prices) of `steps` of a cutting-plane ascent from `mu` (dual value
+    `best`): the dual is concave in the prices and each table gives a supergradient g (quanta used
+    on its route - quanta left), so f(mu') <= f(mu_k) + g_k . (mu' - mu_k) for every k; the next
+    prices maximise the least of these cuts over a grid in the box `mu` x (1 +- delta) (prices
+    >= 0, so every evaluated price is a valid bound), delta halving after a step that does not
+    improve. Stops early when delta falls below BUNDLE_MIN_DELTA."""
+    value, slope = value_and_slope(mu)
+    if value > best:
+        best = value
+    cuts = [(mu.copy(), value, slope)]
+    delta = BUNDLE_FIRST_DELTA
+    for _ in range(steps - 1):
+        if delta < BUNDLE_MIN_DELTA:
+            break
+        axes = [np.linspace(max(c * (1 - delta), 0.0), c * (1 + delta), BUNDLE_GRID) for c in mu]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(mu))
+        model = np.full(len(grid), np.inf)
+        for at, f, g in cuts:
+            np.minimum(model, f + (grid - at) @ g, out=model)
+        trial = grid[int(np.argmax(model))]
+        value, slope = value_and_slope(trial)
+        cuts.append((trial.copy(), value, slope))
+        if value > best + 1e-9:
+            best, mu = value, trial.copy()
+        else:
+            delta /= 2
+    return best, mu
+
+
 class _RelaxedProblem:
     """The twin without batteries, AoI capped at `caps` (eq. 6 commutes with the cap), e_T priced mu."""
 
@@ -305,6 +358,40 @@ class _RelaxedProblem:
                 shrink = 1.0 - (4 * slots + 8) * 2.0**-24
                 tables.append((value[:cells].astype(np.float64) * shrink - TABLE_MARGIN).astype(np.float32))
         return tables[::-1]
+
+    def route_quanta(self, mu: np.ndarray, tables: list[np.ndarray], root: State) -> np.ndarray:
+        """Per node, the quanta spent on the route the tables of `solve(mu, root.slot, keep=True)`
+        choose from `root` (each slot the move and update of least price + next value)."""
+        model = self.model
+        quanta = model.transmit_quanta
+        cell = model.cell_index(root.cell)
+        age = int((np.minimum(np.asarray(root.aoi), self.caps) - 1) @ self.strides)
+        spent = np.zeros(len(self.caps))
+        for slot in range(root.slot, model.tau + 1):
+            if slot >= 2 and cell == model.final_index:  # arrived: no more updates
+                break
+            after = tables[slot + 1 - root.slot] if slot < model.tau else None
+            choice, least = None, math.inf
+            for v in np.flatnonzero(model.move_feasible[slot, cell]):
+                nxt = int(model.next_cell[cell, v])
+                for w in range(len(self.caps) + 1):
+                    if w and not self.allowed[cell, w - 1]:
+                        continue
+                    to = int(self.next_index[w][age])
+                    if after is None:
+                        f = 0.0 if nxt == model.final_index else math.inf
+                    else:
+                        f = float(after[nxt, to])
+                    f += mu[w - 1] * quanta[cell, w - 1] if w else 0.0
+                    if f < least:
+                        choice, least = (nxt, to, w), f
+            if choice is None:
+                break
+            nxt, age, w = choice
+            if w:
+                spent[w - 1] += quanta[cell, w - 1]
+            cell = nxt
+        return spent
 
     def index(self, cell: np.ndarray, aoi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where states sit in the tables."""

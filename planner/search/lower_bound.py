@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.search.bounds import LowerBound, _Expired, cost_units
+from planner.search.bounds import RELAXED_TABLE_ENTRIES, LowerBound, _Expired, cost_units
 from planner.search.lower_bound_nodes import NODE_TABLES_KEPT, NodeBound
 from planner.search.solver import (
     DEFAULT_BEAM_WIDTH,
@@ -52,6 +52,16 @@ WIDE_TABLE_ENTRIES = 2_500_000
 # of a narrower table are no start (630.66 there).
 WIDE_EVALUATIONS = 5
 WIDE_FIRST_STEP_LOG2 = 0.25
+# Steps of the cutting-plane ascent of the wide dual's prices (`LowerBound.add_dual`'s
+# bundle_steps) that the offline certified table asks for in place of the climb (`wide_bundle_steps`;
+# 0, the default, keeps the climb). Measured on paper-4-tau80 at 2.5M entries: 409.53 after the
+# climb's 5 tables, 413.42 after 14 steps (no further rise to 20: the dual's optimum), 3-5 s a table.
+OFFLINE_BUNDLE_STEPS = 20
+# Entries of the one-slot tables of the search's dual bound that the offline certified table asks
+# for (`search_entries`, with an upper bound given; the default is the searches' own
+# RELAXED_TABLE_ENTRIES). Measured on paper-4-tau50 from 214.33: search bound 202.67 at 150k
+# entries (AoI cap 11), 206.67 at 700k (cap 18) after 4.36M states, 206 s at load 5.
+OFFLINE_SEARCH_ENTRIES = 700_000
 # Relative margin taken off bounds computed in floating point (irrational weights).
 FLOAT_MARGIN = 1e-9
 
@@ -127,6 +137,8 @@ def certified_lower_bound(
     wide_relaxation: bool = True,
     relaxations: bool = True,
     wide_entries: int = WIDE_TABLE_ENTRIES,
+    wide_bundle_steps: int = 0,
+    search_entries: int = RELAXED_TABLE_ENTRIES,
 ) -> LowerBoundResult:
     """A certified lower bound on the least G from `state` (default s(1)): no schedule is better.
 
@@ -136,7 +148,10 @@ def certified_lower_bound(
     more than EXACT_STATE_LIMIT states, or at `time_limit_s` (None: none), keeping the best bound
     of the slots it reached (module docstring). When it stopped, with `wide_relaxation`, the dual
     relaxation at the root once more with `wide_entries` (a larger AoI cap): the best common
-    price, then WIDE_EVALUATIONS tables of the node-by-node climb.
+    price, then WIDE_EVALUATIONS tables of the node-by-node climb, or with `wide_bundle_steps` > 0
+    that many steps of the cutting-plane ascent instead (tighter, slower: the offline table's).
+    With `upper_bound`, the search's dual tables have `search_entries` entries a slot (a larger AoI
+    cap: a tighter search bound, memory tau x 3 tables x 4 bytes each).
     `relaxations` False keeps only the rank relaxation when `upper_bound` is given (no dual, no
     per-node tables: instant, and weak). Deterministic for a given budget when no time limit
     stops it. `value` is in units of G; when the search finishes, method is "exact" and `value`
@@ -157,6 +172,8 @@ def certified_lower_bound(
     incumbent: Solution | None = None
 
     def result(value_units: float, how: str, optimum: Solution | None = None) -> LowerBoundResult:
+        if integral and math.isfinite(value_units):  # every G is a whole number of cost units
+            value_units = math.ceil(value_units - 1e-6)
         value = value_units * unit
         if not integral:
             value -= FLOAT_MARGIN * max(1.0, abs(value))
@@ -182,7 +199,7 @@ def certified_lower_bound(
                 return result(best_units, "exact", incumbent)
         else:
             if relaxations:
-                bound.add_dual(state, deadline, refine=True)
+                bound.add_dual(state, deadline, refine=True, table_entries=search_entries)
             best_units = _upper_units(upper_bound, unit, integral)
     except _Expired:
         return result(best_value, method)
@@ -234,6 +251,7 @@ def certified_lower_bound(
                     keep=False,
                     evaluations=WIDE_EVALUATIONS,
                     first_step_log2=WIDE_FIRST_STEP_LOG2,
+                    bundle_steps=wide_bundle_steps,
                 )
         except _Expired:
             pass
@@ -270,6 +288,8 @@ def certify(
     time_limit_s: float | None = None,
     state_budget: int | None = DEFAULT_STATE_BUDGET,
     wide_entries: int = WIDE_TABLE_ENTRIES,
+    wide_bundle_steps: int = 0,
+    search_entries: int = RELAXED_TABLE_ENTRIES,
 ) -> Certificate:
     """The certified lower bound and gap of a plan with G `sum_aoi` from s(1) (a schedule proven
     optimal is its own bound); the search prunes by `sum_aoi`, so it proves the plan optimal when
@@ -282,6 +302,8 @@ def certify(
         state_budget=state_budget,
         upper_bound=sum_aoi,
         wide_entries=wide_entries,
+        wide_bundle_steps=wide_bundle_steps,
+        search_entries=search_entries,
     )
     value = min(found.value, sum_aoi)
     return Certificate(
