@@ -36,6 +36,7 @@ from planner.policies.baselines import DistancePolicy, RandomWalkPolicy  # noqa:
 from planner.search.bounds import RELAXED_TABLE_ENTRIES  # noqa: E402
 from planner.search.lower_bound import (  # noqa: E402
     DEFAULT_STATE_BUDGET,
+    OFFLINE_BATTERY_ENTRIES,
     OFFLINE_BUNDLE_STEPS,
     OFFLINE_SEARCH_ENTRIES,
     WIDE_EVALUATIONS,
@@ -117,6 +118,7 @@ def certified_row(
     entries: int = WIDE_TABLE_ENTRIES,
     bundle_steps: int = 0,
     search_entries: int = RELAXED_TABLE_ENTRIES,
+    battery_entries: int = 0,
 ) -> list:
     """[scenario, best G, method, lower bound, bound method, gap, seconds] of one instance."""
     model = Model(PRESETS[name])
@@ -132,6 +134,7 @@ def certified_row(
         wide_entries=entries,
         wide_bundle_steps=bundle_steps,
         search_entries=search_entries,
+        battery_entries=battery_entries,
     )
     if found.method == "exact":  # the search finished: its value is the optimum
         if found.value < best - 1e-9:
@@ -197,6 +200,7 @@ def certified_table(args) -> list[list]:
             args.bound_entries,
             args.bound_bundle,
             args.search_entries,
+            args.bound_battery,
         )
         rows.append(row)
         print(
@@ -220,6 +224,7 @@ def markdown(rows: list[list], args) -> str:
         f"Certified lower bounds (benchmarks/bench_solver.py --only certified --bound-states "
         f"{args.bound_states} --bound-entries {args.bound_entries}"
         f"{f' --bound-bundle {args.bound_bundle}' if args.bound_bundle else ''}"
+        f"{f' --bound-battery {args.bound_battery}' if args.bound_battery else ''}"
         f"{'' if args.search_entries == RELAXED_TABLE_ENTRIES else ' --search-entries '}"
         f"{'' if args.search_entries == RELAXED_TABLE_ENTRIES else args.search_entries}"
         f"{' --figures ' + _shown(args.figures) if args.figures else ''}"
@@ -279,6 +284,14 @@ def main(argv: list[str] | None = None) -> int:
         help="certified table: entries of the one-slot tables of the bound search's dual bound "
         f"(default {RELAXED_TABLE_ENTRIES:,}, the searches' own; {OFFLINE_SEARCH_ENTRIES:,} for the shipped "
         "table: a tighter search bound, tau x 3 tables x 4 bytes each)",
+    )
+    parser.add_argument(
+        "--bound-battery",
+        type=int,
+        default=0,
+        metavar="ENTRIES",
+        help="certified table: the wide dual once more with the dearest node's battery exact, tables of "
+        f"ENTRIES entries (minutes per instance; {OFFLINE_BATTERY_ENTRIES:,} measured; default 0, none)",
     )
     parser.add_argument(
         "--figures",

@@ -30,13 +30,14 @@ def no_update_g(model: Model) -> float:
     st.booleans(),
     st.sampled_from([40, 2_500_000]),
     st.sampled_from([0, 4]),
+    st.sampled_from([0, 100_000]),
 )
 def test_lower_bound_never_exceeds_the_exact_optimum(
-    scenario, budget, pruned_by_poor_plan, wide_entries, bundle_steps
+    scenario, budget, pruned_by_poor_plan, wide_entries, bundle_steps, battery_entries
 ):
     """Every source (relaxation at budget 0, a search stopped after a few states, the finished
-    search, the wide dual with its cap binding or not, its prices climbed or by cutting planes) is
-    sound; a one-state beam and a poor incumbent leave the search real work to do."""
+    search, the wide dual with its cap binding or not, its prices climbed or by cutting planes, one battery
+    exact or not) is sound; a one-state beam and a poor incumbent leave the search real work to do."""
     model = Model(scenario)
     optimum = exhaustive_cost_to_go(model)(model.initial_state())
     upper = no_update_g(model) if pruned_by_poor_plan else None
@@ -47,6 +48,7 @@ def test_lower_bound_never_exceeds_the_exact_optimum(
         beam_width=1,
         wide_entries=wide_entries,
         wide_bundle_steps=bundle_steps,
+        battery_entries=battery_entries,
     )
     assert found.value <= optimum + 1e-9
     assert found.method in ("exact", "search", "relaxation")
@@ -206,3 +208,22 @@ def test_route_quanta_is_a_supergradient_of_the_dual(scenario, prices):
     at, tables = dual(mu)
     slope = relaxed.route_quanta(mu, tables, root) - spare
     assert dual(other)[0] <= at + slope @ (other - mu) + 1e-2
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_scenarios(), st.integers(0, 2), st.lists(st.floats(0.0, 4.0), min_size=3, max_size=3))
+def test_dual_with_one_battery_exact_is_sound_and_exact_for_one_node(scenario, node, prices):
+    """The root dual with one node's battery kept in the DP, at any prices: never above the
+    optimum; with one node, no price and no cap nothing is relaxed, so it is the optimum."""
+    model = Model(scenario)
+    node = node % model.num_nodes
+    optimum = exhaustive_cost_to_go(model)(model.initial_state())
+    weights, unit, _ = cost_units(model)
+    bound = LowerBound(model, weights)
+    root = model.initial_state()
+    mu = np.array(prices[: model.num_nodes])
+    found = bound.battery_dual(root, node, mu, table_entries=10**6) * unit
+    assert found <= optimum + 1e-6 * max(1.0, optimum)
+    if model.num_nodes == 1:
+        exact = bound.battery_dual(root, 0, np.zeros(1), table_entries=10**6) * unit
+        assert exact == pytest.approx(optimum, rel=1e-5, abs=1e-2)

@@ -106,6 +106,7 @@ class LowerBound:
         self._reach_slot = None
         self._reach = None
         self.duals = []  # (mu, tables) of the dual relaxation
+        self.root_prices: np.ndarray | None = None
         self.extra: list = []  # more admissible bounds: callables like __call__ (cost units)
 
     # --- rank relaxation -------------------------------------------------------------------------
@@ -222,6 +223,7 @@ class LowerBound:
             pass
         # the root's own cost above the cap is exact (uncapped_excess), as in dual_bound
         at_root = best + float(relaxed.uncapped_excess(np.asarray(root.aoi)[None, :])[0])
+        self.root_prices = mu  # the prices of the bound at the root (for `battery_dual`)
         if not keep:
             return at_root
         self.relaxed, self.first_slot = relaxed, root.slot
@@ -230,6 +232,23 @@ class LowerBound:
             for f in ((1.0,) + DUAL_SPREAD if refine else (1.0,))
         ]
         return at_root
+
+    def battery_dual(
+        self, root: State, node: int, mu: np.ndarray, table_entries: int, deadline: float | None = None
+    ) -> float:
+        """The dual bound at `root` (cost units) with node `node`'s battery kept exact in the DP
+        (eq. 5: it pays e_T only while it has the quanta) and the other batteries priced `mu`,
+        AoI capped so that a slot's table (cells x capped AoI x battery levels) has at most
+        `table_entries` entries (-inf if the cap would be below 2). `mu[node]` may stay above 0:
+        the exact battery never lets that node's term exceed its quanta left, so it only lowers
+        the bound, never makes it invalid."""
+        model = self.model
+        levels = int(root.battery[node]) + 1
+        cap = int((table_entries / (model.num_cells * levels)) ** (1.0 / self.m))
+        if cap < 2:
+            return -math.inf
+        relaxed = _RelaxedProblem(model, self.weights, np.minimum(model.aoi_max, cap))
+        return relaxed.battery_root_value(mu, node, root, deadline)
 
     def _common_price(self, value) -> tuple[float, np.ndarray]:
         """(the dual at, the price) of the best common price: the dual function is concave in mu,
@@ -358,6 +377,49 @@ class _RelaxedProblem:
                 shrink = 1.0 - (4 * slots + 8) * 2.0**-24
                 tables.append((value[:cells].astype(np.float64) * shrink - TABLE_MARGIN).astype(np.float32))
         return tables[::-1]
+
+    def battery_root_value(self, mu: np.ndarray, node: int, root: State, deadline: float | None) -> float:
+        """`solve`'s value at `root` with node `node`'s battery a third index of the tables
+        (levels 0..its quanta at `root`), less mu times the quanta left, plus the root's cost
+        above the cap; float32 kept below the truth as in `solve`."""
+        model = self.model
+        cells, ages, levels = model.num_cells, len(self.slot_cost), int(root.battery[node]) + 1
+        value = np.full((cells + 1, ages, levels), np.inf, dtype=np.float32)
+        value[model.final_index] = 0.0
+        tail = np.zeros(ages)
+        price = np.where(self.allowed, mu[None, :] * model.transmit_quanta, np.inf).astype(np.float32)
+        slot_cost = self.slot_cost.astype(np.float32)[None, :, None]
+        quanta = model.transmit_quanta[:, node]
+        # cells by the quanta an update of `node` takes there (eq. 3): battery b goes to b - e_T
+        groups = [
+            (int(q), np.flatnonzero(quanta == q))
+            for q in np.unique(quanta[self.allowed[:, node]])
+            if q < levels
+        ]
+        for slot in range(model.tau, root.slot - 1, -1):
+            _check(deadline)
+            nearest = best_next(model, value, slot)
+            best = np.take(nearest, self.next_index[0], axis=1)
+            for w in range(1, len(self.caps) + 1):
+                sent = np.take(nearest, self.next_index[w], axis=1)
+                sent += price[:, w - 1, None, None]
+                if w - 1 != node:
+                    np.minimum(best, sent, out=best)
+                    continue
+                for q, at in groups:  # only with e_T quanta left, to b - e_T
+                    paid = np.minimum(best[at, :, q:], sent[at, :, : levels - q])
+                    best[at, :, q:] = paid
+            best += slot_cost
+            value[:cells] = best
+            tail += np.minimum(self.ages + (model.tau - slot), self.caps[None, :]) @ self.weights
+            if slot >= 2:
+                value[model.final_index] = tail[:, None]
+        slots = model.tau - root.slot + 1
+        shrink = 1.0 - (4 * slots + 8) * 2.0**-24
+        cell, age = self.index(np.array([model.cell_index(root.cell)]), np.asarray(root.aoi)[None, :])
+        at_root = float(value[cell[0], age[0], levels - 1]) * shrink - TABLE_MARGIN
+        spare = np.asarray(root.battery, dtype=np.float64)
+        return at_root - float(mu @ spare) + float(self.uncapped_excess(np.asarray(root.aoi)[None, :])[0])
 
     def route_quanta(self, mu: np.ndarray, tables: list[np.ndarray], root: State) -> np.ndarray:
         """Per node, the quanta spent on the route the tables of `solve(mu, root.slot, keep=True)`

@@ -57,6 +57,12 @@ WIDE_FIRST_STEP_LOG2 = 0.25
 # 0, the default, keeps the climb). Measured on paper-4-tau80 at 2.5M entries: 409.53 after the
 # climb's 5 tables, 413.42 after 14 steps (no further rise to 20: the dual's optimum), 3-5 s a table.
 OFFLINE_BUNDLE_STEPS = 20
+# The wide dual once more with one node's battery exact (`battery_entries`, offline only): the
+# entries of its one-slot table and the factor on that node's price. Measured on paper-4-tau80 at
+# the cutting-plane prices (413.42), node 2 exact at AoI cap 18 (71M entries): 414.37 with its
+# price x 0.6, 414.38 x 0.3; 190-200 s each at load 3.
+OFFLINE_BATTERY_ENTRIES = 72_000_000
+BATTERY_PRICE_FACTOR = 0.5
 # Entries of the one-slot tables of the search's dual bound that the offline certified table asks
 # for (`search_entries`, with an upper bound given; the default is the searches' own
 # RELAXED_TABLE_ENTRIES). Measured on paper-4-tau50 from 214.33: search bound 202.67 at 150k
@@ -139,6 +145,7 @@ def certified_lower_bound(
     wide_entries: int = WIDE_TABLE_ENTRIES,
     wide_bundle_steps: int = 0,
     search_entries: int = RELAXED_TABLE_ENTRIES,
+    battery_entries: int = 0,
 ) -> LowerBoundResult:
     """A certified lower bound on the least G from `state` (default s(1)): no schedule is better.
 
@@ -151,7 +158,10 @@ def certified_lower_bound(
     price, then WIDE_EVALUATIONS tables of the node-by-node climb, or with `wide_bundle_steps` > 0
     that many steps of the cutting-plane ascent instead (tighter, slower: the offline table's).
     With `upper_bound`, the search's dual tables have `search_entries` entries a slot (a larger AoI
-    cap: a tighter search bound, memory tau x 3 tables x 4 bytes each).
+    cap: a tighter search bound, memory tau x 3 tables x 4 bytes each). `battery_entries` > 0: after
+    the wide dual, the dual once more with the battery of the node of the highest price kept exact
+    in the DP (`LowerBound.battery_dual`, tables of that many entries, its price times
+    BATTERY_PRICE_FACTOR): minutes at the paper's sizes.
     `relaxations` False keeps only the rank relaxation when `upper_bound` is given (no dual, no
     per-node tables: instant, and weak). Deterministic for a given budget when no time limit
     stops it. `value` is in units of G; when the search finishes, method is "exact" and `value`
@@ -243,7 +253,8 @@ def certified_lower_bound(
         wide = -math.inf
         try:  # the dual relaxation again with a larger AoI cap, at the root only
             if wide_relaxation:
-                wide = LowerBound(model, weights).add_dual(
+                wide_bound = LowerBound(model, weights)
+                wide = wide_bound.add_dual(
                     state,
                     deadline,
                     table_entries=wide_entries,
@@ -253,6 +264,12 @@ def certified_lower_bound(
                     first_step_log2=WIDE_FIRST_STEP_LOG2,
                     bundle_steps=wide_bundle_steps,
                 )
+                prices = wide_bound.root_prices
+                if battery_entries > 0 and prices is not None and model.num_nodes > 1:
+                    node = int(np.argmax(prices))  # the dearest battery, kept exact
+                    trial = prices.copy()
+                    trial[node] *= BATTERY_PRICE_FACTOR
+                    wide = max(wide, wide_bound.battery_dual(state, node, trial, battery_entries, deadline))
         except _Expired:
             pass
         if wide > stopped:
@@ -290,6 +307,7 @@ def certify(
     wide_entries: int = WIDE_TABLE_ENTRIES,
     wide_bundle_steps: int = 0,
     search_entries: int = RELAXED_TABLE_ENTRIES,
+    battery_entries: int = 0,
 ) -> Certificate:
     """The certified lower bound and gap of a plan with G `sum_aoi` from s(1) (a schedule proven
     optimal is its own bound); the search prunes by `sum_aoi`, so it proves the plan optimal when
@@ -304,6 +322,7 @@ def certify(
         wide_entries=wide_entries,
         wide_bundle_steps=wide_bundle_steps,
         search_entries=search_entries,
+        battery_entries=battery_entries,
     )
     value = min(found.value, sum_aoi)
     return Certificate(
