@@ -220,3 +220,25 @@ def test_a_link_that_never_comes_back_is_lost_after_the_wait(monkeypatch):
     assert len(notes) == 1 and re.search(
         r"slot 7: no heartbeat for [\d.]+ s: the planner sends nothing", notes[0]
     )
+
+
+def _position(ms: int, lat: int, lon: int, vx: int = 0) -> mavlink.MAVLink_global_position_int_message:
+    return mavlink.MAVLink_global_position_int_message(ms, lat, lon, 100_000, 100_000, vx, 0, 0, 0)
+
+
+def test_a_report_frozen_in_a_hover_is_a_freeze_once_the_vehicle_is_sent_away():
+    # the race a loaded machine hit: the fault froze a report at zero velocity (the vehicle
+    # hovering), so "it says it moves" never held and the slot ran out in the twin instead
+    dog = watchdog.Watchdog(link=None)  # type: ignore[arg-type]  # position() reads no link
+    lat, lon = -353_632_610, 1_491_652_300
+    for ms in range(0, 5_000, 100):  # hovering at the cell it was sent to: identical reports are fine
+        dog.sent_to = (lat, lon)
+        dog.position(_position(ms, lat, lon))
+    dog.sent_to = (lat + 9_000, lon)  # the next cell, 100 m north
+    with pytest.raises(watchdog.VehicleFault, match="froze: unchanged for 2.0 s 100 m from the cell"):
+        for ms in range(5_000, 10_000, 100):
+            dog.position(_position(ms, lat, lon))
+    moving = watchdog.Watchdog(link=None)  # type: ignore[arg-type]
+    moving.sent_to = (lat + 9_000, lon)
+    for step, ms in enumerate(range(0, 5_000, 100)):  # a vehicle on its way reports new positions
+        moving.position(_position(ms, lat + 18 * step, lon, vx=1000))

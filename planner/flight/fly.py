@@ -427,7 +427,11 @@ class Flight:
             except CommandRefused:
                 self.watchdog.check()  # refused because someone else has it: report that instead
                 raise
-            enu, reached, on_time = self._fly_slot(planned, slot_start_ms)
+            self.watchdog.sent_to = (round(lat * 1e7), round(lon * 1e7))
+            try:
+                enu, reached, on_time = self._fly_slot(planned, slot_start_ms)
+            finally:
+                self.watchdog.sent_to = None
             flown = self._cell_of_enu(enu[0], enu[1]) if enu is not None else state.cell
             if not reached:
                 self._late(n, enu, planned, flown)

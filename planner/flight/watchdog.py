@@ -12,8 +12,9 @@ would use (`position`). It raises `VehicleFault`:
   uploaded one (cleared, or replaced by another ground station). Hands off: the mission is theirs.
 - bad-position: the reported position is no position (latitude or longitude out of range, as
   INT32_MAX "unknown" is), jumps faster than `JUMP_SPEED_M_S`, or freezes (the same report for
-  `FREEZE_S` while it says the vehicle moves). Not hands off: the flight holds and lands
-  (`Flight._hold_then_land`); nothing is computed from the bad report.
+  `FREEZE_S` while it says the vehicle moves, or while it stays more than `FREEZE_AWAY_M` from
+  the cell the flight sent the vehicle to: a report frozen in a hover). Not hands off: the flight
+  holds and lands (`Flight._hold_then_land`); nothing is computed from the bad report.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ REBOOT_EVIDENCE_WALL_S = 2.0  # after it is back: a position report to read the 
 JUMP_SPEED_M_S = 100.0  # faster than any multirotor: a jump, not a flight
 JUMP_MIN_M = 100.0  # and farther than a GNSS glitch the arrival radius could absorb
 FREEZE_S = 2.0  # vehicle seconds of an identical report that says the vehicle moves
+FREEZE_AWAY_M = 5.0  # or that stays this far from the cell the vehicle was sent to
 RECENT_TEXT_WALL_S = 2.0  # NOTICE-or-worse STATUSTEXTs this recent explain a mode change
 METRES_PER_DEG = 111_320.0
 WATCHED = ("HEARTBEAT", "STATUSTEXT", "GLOBAL_POSITION_INT", "MISSION_CURRENT")
@@ -75,6 +77,9 @@ class Watchdog:
         self._good: tuple[int, int, int] | None = None  # lat e7, lon e7, time_boot_ms
         self._same: tuple | None = None
         self._same_since_ms = 0
+        # (lat e7, lon e7) of the cell the flight sent the vehicle to: identical reports away from
+        # it are a freeze even at zero velocity (a report frozen while the vehicle hovered)
+        self.sent_to: tuple[int, int] | None = None
         self._mission_total: int | None = None
         self._silence: tuple[float, float] | None = None  # (wall s without a heartbeat, when it ended)
         self._last_heartbeat_at: float | None = None  # time.time() a heartbeat last arrived
@@ -249,15 +254,20 @@ class Watchdog:
                     hands_off=False,
                 )
         report = (lat, lon, message.alt, message.relative_alt, message.vx, message.vy, message.vz)
-        moving = any(report[4:])
+        away_m = 0.0 if self.sent_to is None else _distance_m(lat, lon, *self.sent_to)
+        moving = any(report[4:]) or away_m > FREEZE_AWAY_M
         if report != self._same or not moving:
             self._same, self._same_since_ms = report, ms
         elif (ms - self._same_since_ms) / 1000.0 >= FREEZE_S:
             speed_m_s = math.hypot(message.vx, message.vy) / 100.0
+            why = (
+                f"while it says the vehicle moves at {speed_m_s:.1f} m/s"
+                if any(report[4:])
+                else f"{away_m:.0f} m from the cell the vehicle was sent to"
+            )
             raise self._fault(
                 "bad-position",
-                f"the reported position froze: unchanged for {(ms - self._same_since_ms) / 1000:.1f} s "
-                f"while it says the vehicle moves at {speed_m_s:.1f} m/s",
+                f"the reported position froze: unchanged for {(ms - self._same_since_ms) / 1000:.1f} s {why}",
                 hands_off=False,
             )
         self._good = (lat, lon, ms)
