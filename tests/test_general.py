@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from planner.learning.checkpoint import CheckpointError
+from planner.learning.checkpoint import CheckpointError, load_tensors
 from planner.learning.general import (
     ENCODING_VERSION,
     GeneralNetwork,
@@ -199,8 +199,14 @@ def test_dagger_labels_the_learners_own_states_no_worse_than_it_plays(tmp_path):
         validation_interval=10,
         dagger_rounds=1,
         dagger_states=2,
+        dagger_learning_rate=3e-4,
     )
     summary = train_general(tmp_path, config, SMALL, seed=0, progress=False)
+    rates = [  # the imitation's step size, then the DAgger round's own
+        load_tensors(tmp_path / name)["optimizer"]["param_groups"][0]["initial_lr"]
+        for name in ("resume.pt", "resume-dagger-1.pt")
+    ]
+    assert rates == [pytest.approx(1e-3), pytest.approx(3e-4)]
     rows = [json.loads(line) for line in (tmp_path / "dagger-1.jsonl").read_text().splitlines()]
     assert {row["seed"] for row in rows} == set(range(TRAIN_SEED_BASE, TRAIN_SEED_BASE + 3))
     for row in rows:

@@ -85,6 +85,9 @@ class GeneralTrainConfig:
     dagger_scenarios: int = 0
     """training scenarios DAgger plays each round, the first ones (0: all): each costs the expert
     a few seconds per state"""
+    dagger_learning_rate: float = 0.0
+    """Adam's step size in the DAgger rounds (0: `learning_rate`): each round starts from the best
+    network so far, which a full step size soon overfits"""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -272,7 +275,8 @@ def _imitate(
     network = GeneralNetwork(GeneralConfig())
     if init is not None:
         network.load_state_dict(load_general(init)[0].state_dict())
-    optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate)
+    rate = config.dagger_learning_rate if phase and config.dagger_learning_rate else config.learning_rate
+    optimizer = torch.optim.Adam(network.parameters(), lr=rate)
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer,
         lambda step: 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(step, config.steps) / config.steps)),
@@ -424,6 +428,10 @@ def cmd_train_general(args) -> int:
         if args.dagger_scenarios < 0:
             raise CheckpointError("--dagger-scenarios must be 0 (all) or more")
         config = replace(config, dagger_scenarios=args.dagger_scenarios)
+    if args.dagger_learning_rate is not None:
+        if args.dagger_learning_rate <= 0:
+            raise CheckpointError("--dagger-learning-rate must be above 0")
+        config = replace(config, dagger_learning_rate=args.dagger_learning_rate)
     out = args.out
     if args.resume and out is None:
         runs = sorted(GENERAL_RUNS_DIR.glob(f"general__{args.seed}__*"))
@@ -440,6 +448,7 @@ def cmd_train_general(args) -> int:
                 "steps": args.steps,
                 "dagger_rounds": args.dagger_rounds,
                 "dagger_scenarios": args.dagger_scenarios,
+                "dagger_learning_rate": args.dagger_learning_rate,
             }
             config = GeneralTrainConfig(**{**training, **{k: v for k, v in given.items() if v is not None}})
     summary = train_general(

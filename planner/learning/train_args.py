@@ -47,6 +47,14 @@ def add_train_arguments(parser) -> None:
         "all of them; the expert takes a few seconds per state)",
     )
     parser.add_argument(
+        "--dagger-learning-rate",
+        type=float,
+        default=None,
+        metavar="LR",
+        help="with --dagger-rounds: Adam's step size in the DAgger rounds (default: the imitation's "
+        "1e-3); each round starts from the best network so far, so a smaller one (3e-4) overfits later",
+    )
+    parser.add_argument(
         "--preset",
         choices=TRAINING_PRESET_NAMES,
         default="default",
