@@ -35,9 +35,11 @@ from twin.model import Model, State
 
 # States kept per slot in a corridor search: a corridor holds few cells, so few states suffice.
 CORRIDOR_WIDTH = 400
-# Windows of this share of the slots left (the whole rest first: paper-5-k3 572.67 -> 572 at radius 1
-# there in 0.3 s, which no window of a quarter or half found), slid by half their length; radius 1, 2, 3.
-WINDOW_FRACTIONS = (1.0, 0.5, 0.25)
+# Windows of this share of the slots left, slid by half their length; radius 1, 2, 3. The cheapest
+# first: the whole rest first spent auto's 3 s left on paper-3-e32 in one window (822, where the old
+# quarter-then-half order gave 820.33); last, it still finds paper-5-k3's 572.67 -> 568.33, which no
+# quarter or half window found (auto 10 s, load 2.5-3.0: e32 821, k1 271, k3 568.33)
+WINDOW_FRACTIONS = (0.25, 0.5, 1.0)
 RADII = (1, 2, 3)
 # Restarts: the beam over the whole twin from the plan's state in slot lo, pruned by the best G, from
 # SUFFIX_STARTS slots spread over the rest (the latest first), of this width (times the scale).
@@ -83,25 +85,32 @@ def corridor_model(model: Model, first_slot: int, route: np.ndarray, lo: int, hi
     return restricted
 
 
-def _windows(first_slot: int, tau: int, scale: int = 1) -> list[tuple[int, int, int | None, int | None]]:
-    """(lo, hi, radius, width) of one cycle: the schedule alone, the corridor windows of radius 1
-    (the cheapest), the restarts (latest first), then the windows of the larger radii. radius None is
-    a restart (the whole twin from lo, its beam of SUFFIX_WIDTH * scale); width None, a corridor (the
-    caller's width * scale)."""
+def _windows(
+    first_slot: int,
+    tau: int,
+    scale: int = 1,
+    starts: int = SUFFIX_STARTS,
+    radii: tuple[int, ...] = RADII,
+    fractions: tuple[float, ...] = WINDOW_FRACTIONS,
+) -> list[tuple[int, int, int | None, int | None]]:
+    """(lo, hi, radius, width) of one cycle: the schedule alone, the corridor windows of the first
+    radius (the cheapest), the restarts from `starts` slots (latest first), then the windows of the
+    other radii. radius None is a restart (the whole twin from lo, its beam of SUFFIX_WIDTH * scale);
+    width None, a corridor (the caller's width * scale)."""
     span = tau - first_slot + 1
     found: list[tuple[int, int, int | None, int | None]] = [(first_slot, tau, 0, None)]
-    for radius in RADII:
-        for fraction in WINDOW_FRACTIONS:
+    for radius in radii:
+        for fraction in fractions:
             length = max(4, int(round(span * fraction)))
             step = max(2, length // 2)
             for lo in range(first_slot, tau + 1, step):
                 found.append((lo, min(tau, lo + length - 1), radius, None))
                 if lo + length - 1 >= tau:
                     break
-        if radius == RADII[0]:
+        if radius == radii[0]:
             # the latest first: the shortest are the cheapest (paper-5-k1: 0.07 s from slot 76)
-            step = max(1, span // SUFFIX_STARTS)
-            for lo in range(first_slot + (SUFFIX_STARTS - 1) * step, first_slot - 1, -step):
+            step = max(1, span // starts)
+            for lo in range(first_slot + (starts - 1) * step, first_slot - 1, -step):
                 found.append((lo, tau, None, SUFFIX_WIDTH * scale))
     return found
 
@@ -128,16 +137,24 @@ def improve(
     width: int = CORRIDOR_WIDTH,
     bound: LowerBound | None = None,
     progress: Callable[[float], None] | None = None,
+    starts: int = SUFFIX_STARTS,
+    radii: tuple[int, ...] = RADII,
+    fractions: tuple[float, ...] = WINDOW_FRACTIONS,
+    scale: int = 1,
+    max_scale: int = MAX_SCALE,
 ) -> LocalResult:
-    """`actions` (a feasible plan from `state`) improved by corridor searches (module docstring)."""
+    """`actions` (a feasible plan from `state`) improved by corridor searches (module docstring).
+    `starts`, `radii`, `fractions`, `scale` (the first widths' multiple) and `max_scale` vary what it
+    explores (benchmarks/best_plans.py --polish: the search is deterministic, so a second polish with
+    the same ones from its own plan finds nothing)."""
     weights, unit, integral = cost_units(model)
     bound = bound or RowBound(model, weights)
     best = _sum_aoi_from(model, state, actions)
     improvements = searches = expanded = 0
     stale = 0  # windows tried since the last improvement
-    scale = 1  # the widths' multiple: doubled after each fruitless cycle while a budget is left
+    # scale: the widths' multiple, doubled after each fruitless cycle while a budget is left
     while True:
-        windows = _windows(state.slot, model.tau, scale)
+        windows = _windows(state.slot, model.tau, scale, starts, radii, fractions)
         for lo, hi, radius, suffix_width in windows:
             if (deadline is not None and time.perf_counter() > deadline) or (
                 state_budget is not None and expanded >= state_budget
@@ -182,7 +199,7 @@ def improve(
                     continue
             stale += 1
             if stale >= len(windows):
-                if (deadline is None and state_budget is None) or scale >= MAX_SCALE:
+                if (deadline is None and state_budget is None) or scale >= max_scale:
                     return LocalResult(actions, best, improvements, searches, expanded, False)
                 # a budget is left: the same moves with wider beams (the DQN's plan is often the
                 # incumbent, and the budget is there to improve it)
