@@ -1,13 +1,18 @@
 """The best plan known for each instance of scenarios 3-5: benchmarks/results/best_plans.json.
 
 Run: .venv/bin/python benchmarks/best_plans.py [--plan-seconds S] [--only NAME ...] [--exact]
-     [--polish S | --restarts S]
+     [--polish S] [--restarts S] [--polish-starts N --polish-radii R.. --polish-fractions F..
+     --polish-width W --polish-scale M --polish-max-scale M]
 For each instance it runs `auto` (the shipped DQN as a seed, as `planner solve` does) with the
 budget, and with `--exact` the unbudgeted exact search seeded with the best G known, and keeps a plan
 only if its G, replayed in the twin, is below the one stored: the file only improves; each
 paper-3 plan is offered to the next larger e_max too (still feasible: monotone in e_max). Each entry
 holds the actions (the twin's action integers, and their [move, node] labels), G, the method that
 found it, its seconds and whether it is proven optimal. tests/test_best_plans.py replays every plan.
+The local search is deterministic: a second --polish from the plan it left finds nothing, so the
+--polish-* options vary what it explores (restart slots, corridor radii and windows, widths), and
+--restarts with --polish perturbs the plan (another action at a quarter and half of tau, auto for the
+rest) and polishes each perturbed plan.
 """
 
 from __future__ import annotations
@@ -121,15 +126,38 @@ def restarts(
     return found
 
 
-def polish(model: Model, plan: list[int], seconds: float) -> tuple[list[int], int]:
-    """`plan` after `seconds` of auto's local search (corridors and restarts) ranked by auto's bound
-    (rank, per-node where the batteries bind, dual): (the plan, its improvements)."""
+def auto_bound(model: Model) -> RowBound:
+    """auto's bound from s(1): rank, per-node where the batteries bind, dual."""
     weights, _, _ = cost_units(model)
     start, bound = model.initial_state(), RowBound(model, weights)
     add_node_bound(model, start, bound, None)
     bound.add_dual(start, None)
-    result = improve(model, start, plan, deadline=time.perf_counter() + seconds, bound=bound)
+    return bound
+
+
+def polish(
+    model: Model, plan: list[int], seconds: float, bound: RowBound | None = None, **explore
+) -> tuple[list[int], int]:
+    """`plan` after `seconds` of auto's local search (corridors and restarts) ranked by auto's bound
+    (`auto_bound`), `explore` passed to `improve` (its restart slots, radii, window fractions,
+    widths): (the plan, its improvements)."""
+    bound = bound or auto_bound(model)
+    deadline = time.perf_counter() + seconds
+    result = improve(model, model.initial_state(), plan, deadline=deadline, bound=bound, **explore)
     return result.actions, result.improvements
+
+
+def explore_options(args: argparse.Namespace) -> dict:
+    """`improve`'s exploration keywords from the --polish-* options given (the defaults: auto's)."""
+    given = {
+        "starts": args.polish_starts,
+        "radii": tuple(args.polish_radii) if args.polish_radii else None,
+        "fractions": tuple(args.polish_fractions) if args.polish_fractions else None,
+        "width": args.polish_width,
+        "scale": args.polish_scale,
+        "max_scale": args.polish_max_scale,
+    }
+    return {key: value for key, value in given.items() if value is not None}
 
 
 def save(plans: dict[str, dict], path: Path = BEST_PLANS) -> None:
@@ -152,17 +180,36 @@ def main() -> None:
     )
     parser.add_argument("--deviations", type=int, default=2, help="other actions per restart slot")
     parser.add_argument("--restart-slots", type=int, default=2, help="slots the restarts leave the plan at")
-    polish_help = "only auto's local search from the stored plan, for this many seconds each"
+    polish_help = (
+        "only auto's local search from the stored plan, for this many seconds each (with --restarts:"
+        " from each restart's plan)"
+    )
     parser.add_argument("--polish", type=float, default=0.0, help=polish_help)
+    # what the polish explores (the search is deterministic: the same ones again find nothing)
+    parser.add_argument("--polish-starts", type=int, help="restart slots per cycle (auto: 8)")
+    parser.add_argument("--polish-radii", type=int, nargs="+", help="corridor radii (auto: 1 2 3)")
+    parser.add_argument(
+        "--polish-fractions",
+        type=float,
+        nargs="+",
+        help="window lengths, shares of the rest (auto: 1 0.5 0.25)",
+    )
+    parser.add_argument("--polish-width", type=int, help="corridor beam width (auto: 400)")
+    parser.add_argument("--polish-scale", type=int, help="the first cycle's width multiple (auto: 1)")
+    parser.add_argument("--polish-max-scale", type=int, help="the widest multiple (auto: 16)")
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
     plans = load_best_plans()
     for name in args.only or INSTANCES:
         model = Model(load_scenario(name))
-        if args.polish:
+        if args.polish and not args.restarts:
             started = time.perf_counter()
-            actions, improvements = polish(model, model.complete(list(plans[name]["actions"])), args.polish)
+            explore = explore_options(args)
+            stored = model.complete(list(plans[name]["actions"]))
+            actions, improvements = polish(model, stored, args.polish, **explore)
             method = f"local search {args.polish:g} s from the stored plan"
+            if explore:
+                method += " (" + ", ".join(f"{key} {value}" for key, value in explore.items()) + ")"
             kept = improvements > 0 and offer(
                 plans, name, model, actions, method, time.perf_counter() - started, False
             )
@@ -172,9 +219,13 @@ def main() -> None:
         if args.restarts:
             started = time.perf_counter()
             stored = model.complete(list(plans[name]["actions"]))
+            bound = auto_bound(model) if args.polish else None
             for actions, method in restarts(
                 model, stored, args.restarts, args.deviations, args.restart_slots
             ):
+                if bound is not None:  # a perturbation, then the local search from it
+                    actions, _ = polish(model, actions, args.polish, bound, **explore_options(args))
+                    method += f", local search {args.polish:g} s"
                 kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
                 print(f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} {'kept' * kept}", flush=True)
             save(plans)

@@ -94,18 +94,27 @@ def test_local_search_strictly_improves_a_poor_plan_and_keeps_it_feasible():
     assert result.sum_aoi < g_of(model, seed)
 
 
-def test_restarts_alone_reach_the_optimum_and_each_improvement_is_strict(monkeypatch):
+def test_restarts_alone_reach_the_optimum_and_each_improvement_is_strict():
     # without corridor windows the local search is the schedule alone and the restarts (the beam over
     # the whole twin from the plan's state in a slot, pruned by the best G less the prefix's cost)
-    monkeypatch.setattr(local, "RADII", ())
     model = Model(load_scenario("paper-4-tau10"))
     start = model.initial_state()
     seed = fallback_plan(model, start)
+    assert [w[2] for w in local._windows(start.slot, model.tau, radii=())] == [0] + [None] * 8
     seen = []
-    result = improve(model, start, seed, state_budget=200_000, progress=seen.append)
+    result = improve(model, start, seed, state_budget=200_000, progress=seen.append, radii=())
     assert result.improvements == len(seen) > 0
     assert all(later < earlier for earlier, later in zip([g_of(model, seed)] + seen, seen))
     assert g_of(model, result.actions) == pytest.approx(solve_exact(model).sum_aoi)  # 20.67
+
+
+def test_the_exploration_options_change_the_windows():
+    # best_plans.py --polish-*: other restart slots, radii and window lengths than auto's
+    default = local._windows(1, 40)
+    varied = local._windows(1, 40, scale=2, starts=20, radii=(2, 5), fractions=(0.125,))
+    assert sum(w[2] is None for w in default) == 8 and sum(w[2] is None for w in varied) == 20
+    assert {w[2] for w in varied} == {0, None, 2, 5} and {w[3] for w in varied} == {None, 800}
+    assert max(w[1] - w[0] + 1 for w in varied if w[2]) == 5  # windows of an eighth of 40 slots
 
 
 def test_a_window_after_the_first_slot_must_beat_the_best_less_its_prefix():

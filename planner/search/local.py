@@ -99,6 +99,11 @@ def _windows(
     width None, a corridor (the caller's width * scale)."""
     span = tau - first_slot + 1
     found: list[tuple[int, int, int | None, int | None]] = [(first_slot, tau, 0, None)]
+    # the latest first: the shortest are the cheapest (paper-5-k1: 0.07 s from slot 76)
+    step = max(1, span // max(1, min(starts, span)))
+    suffixes = [(lo, tau, None, SUFFIX_WIDTH * scale) for lo in range(first_slot, tau + 1, step)][
+        : max(0, starts)
+    ][::-1]
     for radius in radii:
         for fraction in fractions:
             length = max(4, int(round(span * fraction)))
@@ -108,10 +113,9 @@ def _windows(
                 if lo + length - 1 >= tau:
                     break
         if radius == radii[0]:
-            # the latest first: the shortest are the cheapest (paper-5-k1: 0.07 s from slot 76)
-            step = max(1, span // starts)
-            for lo in range(first_slot + (starts - 1) * step, first_slot - 1, -step):
-                found.append((lo, tau, None, SUFFIX_WIDTH * scale))
+            found += suffixes
+    if not radii:  # the schedule and the restarts alone
+        found += suffixes
     return found
 
 
