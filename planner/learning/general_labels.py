@@ -158,7 +158,7 @@ def dagger_labels(
                     "seed": seed,
                     "prefix": actions[:index],
                     "actions": rest,
-                    "sum_aoi": model.sum_aoi_of_states(model.rollout(actions[:index] + rest)[0]),
+                    "sum_aoi": model.sum_aoi(actions[:index] + rest),
                     "learner_sum_aoi": learner_g,
                     "seconds": time.perf_counter() - started,
                 }
