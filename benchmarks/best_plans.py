@@ -1,6 +1,7 @@
 """The best plan known for each instance of scenarios 3-5: benchmarks/results/best_plans.json.
 
 Run: .venv/bin/python benchmarks/best_plans.py [--plan-seconds S] [--only NAME ...] [--exact]
+     [--lagrange N [--seed K]]
      [--polish S] [--restarts S] [--polish-starts N --polish-radii R.. --polish-fractions F..
      --polish-width W --polish-scale M --polish-max-scale M]
 For each instance it runs `auto` (the shipped DQN as a seed, as `planner solve` does) with the
@@ -25,12 +26,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner.cli.commands import auto_policy  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
 from planner.search.bounds import LowerBound, cost_units  # noqa: E402
+from planner.search.lagrange import dual_prices, lagrange_plans, price_family  # noqa: E402
 from planner.search.local import improve  # noqa: E402
 from planner.search.rows import RowBound  # noqa: E402
 from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
@@ -160,6 +164,32 @@ def explore_options(args: argparse.Namespace) -> dict:
     return {key: value for key, value in given.items() if value is not None}
 
 
+def lagrange(
+    plans: dict[str, dict], name: str, model: Model, count: int, seconds: float, seed: int, explore: dict
+) -> None:
+    """The Lagrangian primal heuristic (planner/search/lagrange.py): the root dual's prices, the
+    relaxed routes at those and at `count` prices around them, each repaired to feasible and then
+    polished `seconds` by the local search; each offered."""
+    started = time.perf_counter()
+    mu, _ = dual_prices(model)
+    print(f"{name:<16} dual prices {np.round(mu, 4)} ({time.perf_counter() - started:.0f} s)", flush=True)
+    bound = auto_bound(model)
+    family = price_family(mu, (0.9, 1.1), np.random.default_rng(seed), count)
+    for plan in lagrange_plans(model, family, bound=bound):
+        actions, _ = polish(model, plan.actions, seconds, bound, **explore)
+        method = (
+            f"Lagrangian route at prices {np.round(plan.prices, 3).tolist()}, repaired,"
+            f" local search {seconds:g} s"
+        )
+        kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
+        print(
+            f"{name:<16} {method}: repaired G = {plan.sum_aoi:8.2f}, polished {model.sum_aoi(actions):8.2f}"
+            f" {'kept' * kept} ({time.perf_counter() - started:.0f} s, load {os.getloadavg()[0]:.1f})",
+            flush=True,
+        )
+        save(plans)
+
+
 def save(plans: dict[str, dict], path: Path = BEST_PLANS) -> None:
     ordered = {name: plans[name] for name in INSTANCES if name in plans}
     path.write_text(json.dumps(ordered, indent=1) + "\n")
@@ -197,11 +227,22 @@ def main() -> None:
     parser.add_argument("--polish-width", type=int, help="corridor beam width (auto: 400)")
     parser.add_argument("--polish-scale", type=int, help="the first cycle's width multiple (auto: 1)")
     parser.add_argument("--polish-max-scale", type=int, help="the widest multiple (auto: 16)")
+    parser.add_argument(
+        "--lagrange",
+        type=int,
+        default=0,
+        help="only the Lagrangian primal heuristic: the dual's prices, x0.9, x1.1 and this many random"
+        " prices around them, each route repaired and polished --polish seconds (default 20)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the random prices' seed (--lagrange)")
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
     plans = load_best_plans()
     for name in args.only or INSTANCES:
         model = Model(load_scenario(name))
+        if args.lagrange:
+            lagrange(plans, name, model, args.lagrange, args.polish or 20.0, args.seed, explore_options(args))
+            continue
         if args.polish and not args.restarts:
             started = time.perf_counter()
             explore = explore_options(args)
