@@ -13,7 +13,10 @@ found it, its seconds and whether it is proven optimal. tests/test_best_plans.py
 The local search is deterministic: a second --polish from the plan it left finds nothing, so the
 --polish-* options vary what it explores (restart slots, corridor radii and windows, widths), and
 --restarts with --polish perturbs the plan (another action at a quarter and half of tau, auto for the
-rest) and polishes each perturbed plan.
+rest) and polishes each perturbed plan. --lagrange N starts instead from the routes of the dual
+relaxation (planner/search/lagrange.py) at the root dual's prices and N + 2 prices around them, each
+repaired to feasible and polished --polish seconds (paper-4-tau50 214 -> 210.33, tau80 449.67 ->
+423.33, then 418 by --polish 60 --polish-radii 2 4 6 --polish-fractions 0.0625 0.125 --polish-width 800).
 """
 
 from __future__ import annotations
