@@ -37,9 +37,10 @@ sys.path.insert(0, str(ROOT))
 from planner.cli.commands import auto_policy  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
 from planner.search.bounds import LowerBound, cost_units  # noqa: E402
-from planner.search.lagrange import dual_prices, lagrange_plans, price_family  # noqa: E402
+from planner.search.lagrange import dual_prices, lagrange_plans, price_family, schedule_on_route  # noqa: E402
 from planner.search.local import improve  # noqa: E402
 from planner.search.rows import RowBound  # noqa: E402
+from planner.search.seeds import retimed_routes  # noqa: E402
 from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
 from twin.scenario import load_scenario  # noqa: E402
@@ -167,6 +168,29 @@ def explore_options(args: argparse.Namespace) -> dict:
     return {key: value for key, value in given.items() if value is not None}
 
 
+def polish_seed(
+    plans: dict[str, dict],
+    name: str,
+    model: Model,
+    seed: list[int],
+    what: str,
+    seconds: float,
+    bound: RowBound,
+    explore: dict,
+    started: float,
+) -> None:
+    """`seed` (a feasible plan, made as `what` says) polished `seconds`, offered, printed and saved."""
+    actions, _ = polish(model, seed, seconds, bound, **explore)
+    method = f"{what}, local search {seconds:g} s"
+    kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
+    print(
+        f"{name:<16} {method}: seed G = {model.sum_aoi(seed):8.2f}, polished {model.sum_aoi(actions):8.2f}"
+        f" {'kept' * kept} ({time.perf_counter() - started:.0f} s, load {os.getloadavg()[0]:.1f})",
+        flush=True,
+    )
+    save(plans)
+
+
 def lagrange(
     plans: dict[str, dict], name: str, model: Model, count: int, seconds: float, seed: int, explore: dict
 ) -> None:
@@ -179,18 +203,33 @@ def lagrange(
     bound = auto_bound(model)
     family = price_family(mu, (0.9, 1.1), np.random.default_rng(seed), count)
     for plan in lagrange_plans(model, family, bound=bound):
-        actions, _ = polish(model, plan.actions, seconds, bound, **explore)
-        method = (
-            f"Lagrangian route at prices {np.round(plan.prices, 3).tolist()}, repaired,"
-            f" local search {seconds:g} s"
-        )
-        kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
-        print(
-            f"{name:<16} {method}: repaired G = {plan.sum_aoi:8.2f}, polished {model.sum_aoi(actions):8.2f}"
-            f" {'kept' * kept} ({time.perf_counter() - started:.0f} s, load {os.getloadavg()[0]:.1f})",
-            flush=True,
-        )
-        save(plans)
+        what = f"Lagrangian route at prices {np.round(plan.prices, 3).tolist()}, repaired"
+        polish_seed(plans, name, model, plan.actions, what, seconds, bound, explore, started)
+
+
+def retime(
+    plans: dict[str, dict], name: str, model: Model, source: str, count: int, seconds: float, explore: dict
+) -> None:
+    """The routes of `source`'s stored plan made to `name`'s horizon (planner/search/seeds.py), the
+    `count` of least G (unpaid updates dropped) re-scheduled on their route and polished `seconds`."""
+    started = time.perf_counter()
+    other = Model(load_scenario(source))
+    seeds = sorted(
+        (
+            (model.sum_aoi(r.actions), r.actions, r.describe())
+            for r in retimed_routes(model, other, plans[source]["actions"])
+        ),
+        key=lambda seed: seed[0],
+    )
+    print(f"{name:<16} {len(seeds)} routes from {source}", flush=True)
+    bound = auto_bound(model)
+    root = model.initial_state()
+    for g, actions, how in seeds[:count]:
+        searched = schedule_on_route(model, root, actions, bound=bound)
+        if searched is not None and model.sum_aoi(searched) < g:
+            actions, g = searched, model.sum_aoi(searched)
+        what = f"{source}'s route, {how}, re-scheduled"
+        polish_seed(plans, name, model, actions, what, seconds, bound, explore, started)
 
 
 def save(plans: dict[str, dict], path: Path = BEST_PLANS) -> None:
@@ -237,12 +276,24 @@ def main() -> None:
         help="only the Lagrangian primal heuristic: the dual's prices, x0.9, x1.1 and this many random"
         " prices around them, each route repaired and polished --polish seconds (default 20)",
     )
+    parser.add_argument(
+        "--retime",
+        metavar="SOURCE",
+        help="only seeds from SOURCE's stored plan (another tau of the same field): its route with a"
+        " closed segment flown twice, a hover, or a segment cut; the --retime-count best polished",
+    )
+    parser.add_argument("--retime-count", type=int, default=4, help="seeds polished (--retime)")
     parser.add_argument("--seed", type=int, default=0, help="the random prices' seed (--lagrange)")
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
     plans = load_best_plans()
     for name in args.only or INSTANCES:
         model = Model(load_scenario(name))
+        if args.retime:
+            retime(
+                plans, name, model, args.retime, args.retime_count, args.polish or 20.0, explore_options(args)
+            )
+            continue
         if args.lagrange:
             lagrange(plans, name, model, args.lagrange, args.polish or 20.0, args.seed, explore_options(args))
             continue
