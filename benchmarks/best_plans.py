@@ -192,14 +192,23 @@ def polish_seed(
 
 
 def lagrange(
-    plans: dict[str, dict], name: str, model: Model, count: int, seconds: float, seed: int, explore: dict
+    plans: dict[str, dict],
+    name: str,
+    model: Model,
+    count: int,
+    seconds: float,
+    seed: int,
+    explore: dict,
+    prices: list[float] | None = None,
 ) -> None:
     """The Lagrangian primal heuristic (planner/search/lagrange.py): the root dual's prices, the
     relaxed routes at those and at `count` prices around them, each repaired to feasible and then
-    polished `seconds` by the local search; each offered."""
+    polished `seconds` by the local search; each offered. `prices` given: those instead of the dual's
+    (the dual's at a small AoI cap can be far off on long horizons: paper-4-tau100 mu_3 1.42, where
+    tau70-90 have 1.0-1.13)."""
     started = time.perf_counter()
-    mu, _ = dual_prices(model)
-    print(f"{name:<16} dual prices {np.round(mu, 4)} ({time.perf_counter() - started:.0f} s)", flush=True)
+    mu = np.array(prices) if prices else dual_prices(model)[0]
+    print(f"{name:<16} prices {np.round(mu, 4)} ({time.perf_counter() - started:.0f} s)", flush=True)
     bound = auto_bound(model)
     family = price_family(mu, (0.9, 1.1), np.random.default_rng(seed), count)
     for plan in lagrange_plans(model, family, bound=bound):
@@ -283,6 +292,12 @@ def main() -> None:
         " closed segment flown twice, a hover, or a segment cut; the --retime-count best polished",
     )
     parser.add_argument("--retime-count", type=int, default=4, help="seeds polished (--retime)")
+    parser.add_argument(
+        "--prices",
+        type=float,
+        nargs="+",
+        help="the prices per node to start from (--lagrange; default: the dual's)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="the random prices' seed (--lagrange)")
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
@@ -295,7 +310,16 @@ def main() -> None:
             )
             continue
         if args.lagrange:
-            lagrange(plans, name, model, args.lagrange, args.polish or 20.0, args.seed, explore_options(args))
+            lagrange(
+                plans,
+                name,
+                model,
+                args.lagrange,
+                args.polish or 20.0,
+                args.seed,
+                explore_options(args),
+                args.prices,
+            )
             continue
         if args.polish and not args.restarts:
             started = time.perf_counter()
