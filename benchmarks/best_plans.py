@@ -37,7 +37,13 @@ sys.path.insert(0, str(ROOT))
 from planner.cli.commands import auto_policy  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
 from planner.search.bounds import LowerBound, cost_units  # noqa: E402
-from planner.search.lagrange import dual_prices, lagrange_plans, price_family, schedule_on_route  # noqa: E402
+from planner.search.lagrange import (  # noqa: E402
+    ROUTE_TABLE_ENTRIES,
+    dual_prices,
+    lagrange_plans,
+    price_family,
+    schedule_on_route,
+)
 from planner.search.local import improve  # noqa: E402
 from planner.search.rows import RowBound  # noqa: E402
 from planner.search.seeds import retimed_routes  # noqa: E402
@@ -200,6 +206,7 @@ def lagrange(
     seed: int,
     explore: dict,
     prices: list[float] | None = None,
+    route_entries: int = ROUTE_TABLE_ENTRIES,
 ) -> None:
     """The Lagrangian primal heuristic (planner/search/lagrange.py): the root dual's prices, the
     relaxed routes at those and at `count` prices around them, each repaired to feasible and then
@@ -211,7 +218,7 @@ def lagrange(
     print(f"{name:<16} prices {np.round(mu, 4)} ({time.perf_counter() - started:.0f} s)", flush=True)
     bound = auto_bound(model)
     family = price_family(mu, (0.9, 1.1), np.random.default_rng(seed), count)
-    for plan in lagrange_plans(model, family, bound=bound):
+    for plan in lagrange_plans(model, family, bound=bound, table_entries=route_entries):
         what = f"Lagrangian route at prices {np.round(plan.prices, 3).tolist()}, repaired"
         polish_seed(plans, name, model, plan.actions, what, seconds, bound, explore, started)
 
@@ -298,6 +305,12 @@ def main() -> None:
         nargs="+",
         help="the prices per node to start from (--lagrange; default: the dual's)",
     )
+    parser.add_argument(
+        "--route-entries",
+        type=int,
+        default=ROUTE_TABLE_ENTRIES,
+        help="one slot's relaxed table for the routes (--lagrange; memory tau x this x 4 bytes)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="the random prices' seed (--lagrange)")
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
@@ -319,6 +332,7 @@ def main() -> None:
                 args.seed,
                 explore_options(args),
                 args.prices,
+                args.route_entries,
             )
             continue
         if args.polish and not args.restarts:

@@ -8,7 +8,10 @@ the UAV's route (its cells per slot) is kept and the schedule re-solved over the
 search of `planner.search.solver` in the corridor of radius 0 around the route), which respects
 every battery. Prices around the dual optimum (`price_family`) give a family of routes, each repaired
 and then polished by the local search (`planner.search.local.improve`) in benchmarks/best_plans.py
---lagrange.
+--lagrange. Measured (7 prices, 20-30 s of local search each, load 4-6): paper-4-tau50 214 -> 210.33,
+tau60 284.67 -> 275.67, tau70 348.33 -> 346, tau80 449.67 -> 423.33 (418 after a further 60 s of
+local search), tau90 518.67 -> 503.67; tau100 only 602 against the stored 599 (repaired G 657-840,
+from tau90's best prices; 627-659 from its own dual's).
 """
 
 from __future__ import annotations
