@@ -11,7 +11,8 @@ and then polished by the local search (`planner.search.local.improve`) in benchm
 --lagrange. Measured (7 prices, 20-30 s of local search each, load 4-6): paper-4-tau50 214 -> 210.33,
 tau60 284.67 -> 275.67, tau70 348.33 -> 346, tau80 449.67 -> 423.33 (418 after a further 60 s of
 local search), tau90 518.67 -> 503.67; tau100 only 602 against the stored 599 (repaired G 657-840,
-from tau90's best prices; 627-659 from its own dual's).
+from tau90's best prices; 627-659 from its own dual's); a larger AoI cap (35, --route-entries 5300000)
+gives the same routes there (682.33 -> 602, 664.67 -> 620.67), so the cap is not what limits it.
 """
 
 from __future__ import annotations
