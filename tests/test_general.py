@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +19,13 @@ from planner.learning.general import (
     save_general,
     state_tensors,
 )
-from planner.learning.general_train import TRAIN_SEED_BASE, GeneralTrainConfig, train_general
+from planner.learning.general_train import (
+    TRAIN_SEED_BASE,
+    VALIDATION_SEED_BASE,
+    GeneralTrainConfig,
+    build_dataset,
+    train_general,
+)
 from planner.policies.base import run_episode
 from twin.generator import GeneratorSettings, generate_scenario
 from twin.model import Model, State
@@ -136,6 +143,9 @@ def test_a_short_training_run_improves_g_on_held_out_scenarios(tmp_path):
     "argv, message",
     [
         (["train", "--general", "paper-2"], "drop SCENARIO"),
+        (["train", "--general", "--refit", "--out", "no-such-run"], "--refit needs --out DIR"),
+        (["train", "--general", "--width", "30"], "must be a multiple of --heads 4"),
+        (["train", "--general", "--ema", "1.5"], "--ema must be 0 (off) or a decay"),
         (["train"], "SCENARIO to train on is required"),
         (["eval", "paper-2", "--policy", "general:nowhere.pt"], "no such general-model metadata"),
         (["eval", "paper-2", "--policy", "general:"], "expected 'general' or 'general:PATH'"),
@@ -178,9 +188,12 @@ def test_a_stopped_run_resumes_where_it_stopped(tmp_path):
         batch_size=16,
         validation_interval=10,
         checkpoint_interval=5,
+        ema=0.9,
     )
     first = train_general(tmp_path, config, SMALL, seed=0, progress=False)
     assert first["steps"] == 10
+    saved = load_tensors(tmp_path / "resume.pt")  # the weights and their moving average, both kept
+    assert any(not torch.equal(saved["average"][k], saved["network"][k]) for k in saved["network"])
     labels = (tmp_path / "labels.jsonl").read_text()
     more = dataclasses.replace(config, steps=20)
     second = train_general(tmp_path, more, SMALL, seed=0, progress=False, resume=True)
@@ -217,3 +230,20 @@ def test_dagger_labels_the_learners_own_states_no_worse_than_it_plays(tmp_path):
     metrics = (tmp_path / "metrics.csv").read_text().splitlines()
     assert [row.split(",")[-1] for row in metrics[1:]] == ["0", "0", "1", "1"]  # imitation, then DAgger
     assert load_general(summary["checkpoint"])[1]["training"]["dagger_rounds"] == 1
+    # a refit: a fresh, wider network on every label the folder holds, labelling nothing
+    labels = {name: (tmp_path / name).read_text() for name in ("labels.jsonl", "dagger-1.jsonl")}
+    wider = dataclasses.replace(config, width=16, heads=2, dagger_rounds=0)
+    refit = train_general(tmp_path, wider, SMALL, seed=0, progress=False, refit=True)
+    network, metadata = load_general(refit["checkpoint"])
+    assert network.config.width == 16 and metadata["dagger_round"] == "refit"
+    assert metadata["training_states"] == len(build_dataset(rows_of(tmp_path), SMALL))
+    assert {name: (tmp_path / name).read_text() for name in labels} == labels
+    assert (tmp_path / "metrics.csv").read_text().splitlines()[-1].endswith(",refit")
+
+
+def rows_of(run: Path) -> list[dict]:
+    """The training plans of a run folder (its validation seeds left out) and its DAgger rows."""
+    rows = [
+        json.loads(line) for path in (run / "labels.jsonl", run / "dagger-1.jsonl") for line in open(path)
+    ]
+    return [row for row in rows if row["seed"] < VALIDATION_SEED_BASE]

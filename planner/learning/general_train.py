@@ -11,10 +11,15 @@ actions only: the mask stays where the network chooses). A run writes into its f
 - `resume.pt` + `resume.json`: network, optimiser, generator and counters, every
   `checkpoint_interval` steps, at the end and on Ctrl-C; `--resume` goes on from there;
 - `metrics.csv`: one row per validation (the greedy G's mean gap to the expert on held-out seeds).
+
+`refit` trains a fresh network on every label a run folder already holds (`labels.jsonl` and the
+DAgger rounds' `dagger-R.jsonl`), labelling nothing: the labels cost an hour of the expert, a
+larger network or a longer schedule on them costs minutes. It resumes from `resume-refit.pt`.
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
@@ -43,6 +48,7 @@ from planner.learning.general_labels import (
     EXPERT_LOCAL_STATES,
     dagger_labels,
     label_scenarios,
+    read_label_rows,
 )
 from planner.learning.train import _interrupt_flag
 from twin.generator import GeneratorSettings, generate_scenario
@@ -88,6 +94,19 @@ class GeneralTrainConfig:
     dagger_learning_rate: float = 0.0
     """Adam's step size in the DAgger rounds (0: `learning_rate`): each round starts from the best
     network so far, which a full step size soon overfits"""
+    width: int = 32
+    """the network's units of every embedding (`GeneralConfig`)"""
+    heads: int = 4
+    """the network's attention heads"""
+    layers: int = 2
+    """the network's self-attention layers over the nodes"""
+    ema: float = 0.0
+    """0: validate and keep the trained weights; else their exponential moving average with this
+    decay per gradient step (0.999: over about the last thousand steps), which plays steadier
+    than the weights of any one step"""
+
+    def network(self) -> GeneralConfig:
+        return GeneralConfig(width=self.width, heads=self.heads, layers=self.layers)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -181,8 +200,10 @@ def train_general(
     resume: bool = False,
     progress: bool = True,
     init: str | Path | None = None,
+    refit: bool = False,
 ) -> dict:
-    """Label, then imitate; returns the run's summary (also in general.json's metadata)."""
+    """Label, then imitate; returns the run's summary (also in general.json's metadata). `refit`:
+    a fresh network on the folder's labels alone (the module docstring)."""
     out = (
         Path(out_dir)
         if out_dir is not None
@@ -212,18 +233,23 @@ def train_general(
             return {**summary, "interrupted": True}
         train_rows = [labels[s] for s in _seeds(TRAIN_SEED_BASE, config.scenarios)]
         valid_seeds = list(_seeds(VALIDATION_SEED_BASE, config.validation_scenarios))
-        dataset = build_dataset(train_rows, settings)
         validation_models = [Model(generate_scenario(s, settings)) for s in valid_seeds]
         validation_g = [float(labels[s]["sum_aoi"]) for s in valid_seeds]
         expert_seconds = sum(
             float(labels[s]["seconds"]) for s in [*_seeds(TRAIN_SEED_BASE, config.scenarios), *valid_seeds]
         )
+        validation = (validation_models, validation_g)
+        run = (resume, interrupt, say, init)  # how the run goes: resumed, stopped, reported, started from
+        if refit:
+            return {
+                **summary,
+                **_refit(out, train_rows, validation, config, settings, seed, run, expert_seconds),
+            }
+        dataset = build_dataset(train_rows, settings)
         say(
             f"{len(dataset)} states from {len(train_rows)} expert plans ({expert_seconds:.0f} s of "
             f"labelling in all, {label_seconds:.0f} s of it in this run)"
         )
-        validation = (validation_models, validation_g)
-        run = (resume, interrupt, say, init)  # how the run goes: resumed, stopped, reported, started from
         summary.update(_imitate(out, dataset, validation, config, settings, seed, run, expert_seconds))
         dagger_rows: list[dict] = []
         for phase in range(1, config.dagger_rounds + 1):
@@ -264,18 +290,48 @@ def train_general(
     return summary
 
 
+def _refit(out, train_rows, validation, config, settings, seed, run, expert_seconds) -> dict:
+    """A fresh network imitates every label in `out`: the expert's plans and every DAgger round's."""
+    rounds = sorted(out.glob("dagger-*.jsonl"), key=lambda p: int(p.stem.split("-")[1]))
+    dagger_rows = [row for path in rounds for row in read_label_rows(path)]
+    dataset = build_dataset(train_rows + dagger_rows, settings)
+    resume, interrupt, say, _ = run
+    label_seconds = expert_seconds + sum(float(row["seconds"]) for row in dagger_rows)
+    say(
+        f"refit on {len(dataset)} states: {len(train_rows)} expert plans and {len(dagger_rows)} DAgger "
+        f"states of {len(rounds)} rounds ({label_seconds:.0f} s of labelling in all)"
+    )
+    return {
+        **_imitate(
+            out,
+            dataset,
+            validation,
+            config,
+            settings,
+            seed,
+            (resume, interrupt, say, None),
+            label_seconds,
+            "refit",
+        ),
+        "label_seconds": label_seconds,
+    }
+
+
 def _imitate(
     out, dataset, validation, config, settings, seed, run, expert_seconds, phase=0, best_gap=math.inf
 ) -> dict:
     """The imitation loop: gradient steps, validations, checkpoints (the module docstring). Phase 0
-    imitates the expert's plans; phase r >= 1 is DAgger round r, from the best network so far."""
+    imitates the expert's plans; phase r >= 1 is DAgger round r, from the best network so far;
+    phase "refit" a fresh network on every label."""
     validation_models, validation_g = validation
     resume, interrupt, say, init = run
-    torch.manual_seed(seed + phase)
-    network = GeneralNetwork(GeneralConfig())
+    dagger = isinstance(phase, int) and phase > 0  # a DAgger round
+    torch.manual_seed(seed + (phase if dagger else 0))
+    network = GeneralNetwork(config.network())
     if init is not None:
         network.load_state_dict(load_general(init)[0].state_dict())
-    rate = config.dagger_learning_rate if phase and config.dagger_learning_rate else config.learning_rate
+    average = copy.deepcopy(network)  # with `ema`, their moving average is what is validated and kept
+    rate = config.dagger_learning_rate if dagger and config.dagger_learning_rate else config.learning_rate
     optimizer = torch.optim.Adam(network.parameters(), lr=rate)
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer,
@@ -283,13 +339,14 @@ def _imitate(
     )
     generator = torch.Generator().manual_seed(seed)
     steps, train_seconds = 0, 0.0
-    resume_path = out / ("resume.pt" if phase == 0 else f"resume-dagger-{phase}.pt")
+    resume_path = out / {0: "resume.pt", "refit": "resume-refit.pt"}.get(phase, f"resume-dagger-{phase}.pt")
     resume = resume and (phase == 0 or resume_path.exists())  # a DAgger round not begun starts afresh
     if resume:
         if not resume_path.exists():
             raise CheckpointError(f"nothing to resume in {out}: no resume.pt")
         state = load_tensors(resume_path)
         network.load_state_dict(state["network"])
+        average.load_state_dict(state.get("average", state["network"]))
         optimizer.load_state_dict(state["optimizer"])
         schedule.load_state_dict(state["schedule"])
         generator.set_state(state["generator"])
@@ -298,6 +355,7 @@ def _imitate(
             float(state["train_seconds"]),
             float(state["best_gap"]),
         )
+    kept = average if config.ema else network
     tensors = (
         dataset.nodes,
         dataset.uav,
@@ -317,7 +375,7 @@ def _imitate(
                 "local_states": EXPERT_LOCAL_STATES,
                 "dagger_local_states": DAGGER_LOCAL_STATES,
             },
-            "dagger_round": phase,
+            "dagger_round": phase,  # or "refit"
             "train_seeds": [TRAIN_SEED_BASE, TRAIN_SEED_BASE + config.scenarios],
             "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + len(validation_models)],
             "training_states": len(dataset),
@@ -331,6 +389,7 @@ def _imitate(
     def save_resume() -> None:
         state = {
             "network": network.state_dict(),
+            "average": average.state_dict(),
             "optimizer": optimizer.state_dict(),
             "schedule": schedule.state_dict(),
             "generator": generator.get_state(),
@@ -361,15 +420,19 @@ def _imitate(
             loss.backward()
             nn.utils.clip_grad_norm_(network.parameters(), 1.0)
             optimizer.step()
+            if config.ema:
+                with torch.no_grad():
+                    for mean, weight in zip(average.parameters(), network.parameters()):
+                        mean.mul_(config.ema).add_(weight, alpha=1 - config.ema)
             schedule.step()
             steps += 1
             loss_sum, accuracy_sum, count = loss_sum + loss.item(), accuracy_sum + accuracy.item(), count + 1
             if steps % config.validation_interval == 0 or steps == config.steps:
                 train_seconds = time.perf_counter() - t0
-                gap = validation_gap(network, validation_models, validation_g)
+                gap = validation_gap(kept, validation_models, validation_g)
                 if gap < best_gap:
                     best_gap = gap
-                    save_general(out / "general.pt", network, metadata(gap))
+                    save_general(out / "general.pt", kept, metadata(gap))
                 metrics.writerow(
                     [
                         steps,
@@ -384,7 +447,8 @@ def _imitate(
                 )
                 metrics_file.flush()
                 say(
-                    f"{f'DAgger {phase}: ' if phase else ''}step {steps}/{config.steps}: "
+                    f"{f'DAgger {phase}: ' if dagger else ''}{'refit: ' if phase == 'refit' else ''}"
+                    f"step {steps}/{config.steps}: "
                     f"loss {loss_sum / count:.3f}, "
                     f"accuracy {accuracy_sum / count:.3f}, "
                     f"validation gap {100 * gap:.1f}% (best {100 * best_gap:.1f}%), {train_seconds:.0f} s",
@@ -432,6 +496,24 @@ def cmd_train_general(args) -> int:
         if args.dagger_learning_rate <= 0:
             raise CheckpointError("--dagger-learning-rate must be above 0")
         config = replace(config, dagger_learning_rate=args.dagger_learning_rate)
+    for name in ("width", "heads", "layers", "batch_size", "learning_rate"):
+        value = getattr(args, name)
+        if value is not None:
+            if value <= 0:
+                raise CheckpointError(f"--{name.replace('_', '-')} must be above 0")
+            config = replace(config, **{name: value})
+    if args.ema is not None:
+        if not 0 <= args.ema < 1:
+            raise CheckpointError("--ema must be 0 (off) or a decay in (0, 1), such as 0.999")
+        config = replace(config, ema=args.ema)
+    if config.width % config.heads:
+        raise CheckpointError(f"--width {config.width} must be a multiple of --heads {config.heads}")
+    if args.refit and args.dagger_rounds:
+        raise CheckpointError(
+            "--refit trains on the labels in --out and labels nothing: drop --dagger-rounds"
+        )
+    if args.refit and (args.out is None or not (Path(args.out) / "labels.jsonl").exists()):
+        raise CheckpointError("--refit needs --out DIR, a run folder with the expert's labels.jsonl")
     out = args.out
     if args.resume and out is None:
         runs = sorted(GENERAL_RUNS_DIR.glob(f"general__{args.seed}__*"))
@@ -440,8 +522,9 @@ def cmd_train_general(args) -> int:
                 f"nothing to resume: no run folder {GENERAL_RUNS_DIR}/general__{args.seed}__*"
             )
         out = runs[-1]
+    resume_name = "resume-refit" if args.refit else "resume"
     if args.resume:
-        saved = Path(out) / "resume.json"
+        saved = Path(out) / f"{resume_name}.json"
         if saved.exists():  # the run goes on with the settings it was started with
             training = json.loads(saved.read_text())["training"]
             given = {  # what the command line changes
@@ -452,12 +535,16 @@ def cmd_train_general(args) -> int:
             }
             config = GeneralTrainConfig(**{**training, **{k: v for k, v in given.items() if v is not None}})
     summary = train_general(
-        out, config, seed=args.seed, resume=args.resume and (Path(out) / "resume.pt").exists()
+        out,
+        config,
+        seed=args.seed,
+        resume=args.resume and (Path(out) / f"{resume_name}.pt").exists(),
+        refit=args.refit,
     )
     if summary.get("interrupted"):
         print(
             f"interrupted: resume with `planner train --general --seed {args.seed} "
-            f"--out {summary['out_dir']} --resume`"
+            f"--out {summary['out_dir']} --resume{' --refit' if args.refit else ''}`"
         )
         return 130
     print(

@@ -55,6 +55,52 @@ def add_train_arguments(parser) -> None:
         "1e-3); each round starts from the best network so far, so a smaller one (3e-4) overfits later",
     )
     parser.add_argument(
+        "--refit",
+        action="store_true",
+        help="with --general and --out DIR: train a fresh network on every label DIR already holds "
+        "(labels.jsonl, dagger-R.jsonl), labelling nothing: minutes for a larger network or a longer "
+        "schedule on labels that cost the expert an hour",
+    )
+    parser.add_argument(
+        "--width",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --general: units of every embedding of the set network (default 32)",
+    )
+    parser.add_argument(
+        "--heads", type=int, default=None, metavar="N", help="with --general: attention heads (default 4)"
+    )
+    parser.add_argument(
+        "--layers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --general: self-attention layers over the nodes (default 2)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --general: states per gradient step (default 128)",
+    )
+    parser.add_argument(
+        "--learning-rate",
+        type=float,
+        default=None,
+        metavar="LR",
+        help="with --general: Adam's step size, decayed by a cosine to a tenth (default 1e-3)",
+    )
+    parser.add_argument(
+        "--ema",
+        type=float,
+        default=None,
+        metavar="DECAY",
+        help="with --general: validate and keep the moving average of the weights, this decay per "
+        "gradient step (0.999: about the last thousand steps; default 0: the weights themselves)",
+    )
+    parser.add_argument(
         "--preset",
         choices=TRAINING_PRESET_NAMES,
         default="default",
