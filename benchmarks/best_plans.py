@@ -32,6 +32,7 @@ from planner.cli.commands import auto_policy  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
 from planner.search.bounds import LowerBound, cost_units  # noqa: E402
 from planner.search.local import improve  # noqa: E402
+from planner.search.routes import anneal_route  # noqa: E402
 from planner.search.rows import RowBound  # noqa: E402
 from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
@@ -185,6 +186,15 @@ def main() -> None:
         " from each restart's plan)"
     )
     parser.add_argument("--polish", type=float, default=0.0, help=polish_help)
+    parser.add_argument(
+        "--route",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="only the route search from the stored plan (planner/search/routes.py: its route re-scheduled"
+        " node by node, then S seconds of annealing over the route; with --polish, the local search after)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the route search's random seed")
     # what the polish explores (the search is deterministic: the same ones again find nothing)
     parser.add_argument("--polish-starts", type=int, help="restart slots per cycle (auto: 8)")
     parser.add_argument("--polish-radii", type=int, nargs="+", help="corridor radii (auto: 1 2 3)")
@@ -202,6 +212,23 @@ def main() -> None:
     plans = load_best_plans()
     for name in args.only or INSTANCES:
         model = Model(load_scenario(name))
+        if args.route:
+            started = time.perf_counter()
+            stored = model.complete(list(plans[name]["actions"]))
+            found = anneal_route(model, model.initial_state(), stored, seconds=args.route, seed=args.seed)
+            method = f"route search {args.route:g} s (seed {args.seed}) from the stored plan"
+            actions = found.actions
+            if args.polish:
+                actions, _ = polish(model, actions, args.polish, **explore_options(args))
+                method += f", local search {args.polish:g} s"
+            kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
+            print(
+                f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} ({found.evaluations} routes, "
+                f"{found.improvements} better) {'kept' * kept}  load {os.getloadavg()[0]:.1f}",
+                flush=True,
+            )
+            save(plans)
+            continue
         if args.polish and not args.restarts:
             started = time.perf_counter()
             explore = explore_options(args)

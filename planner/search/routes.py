@@ -1,0 +1,286 @@
+"""Route search: the UAV's route as the variable, the schedule on it solved node by node.
+
+Where the batteries bind (paper-5-k4: three far-apart nodes, all three batteries spent), a plan's
+cost is set by where the UAV is when each node sends, and the beam's corridors bend a route only a
+few cells at a time. Here the route (the sequence of moves) is what is searched, and each route is
+scored by the best schedule on it:
+
+- `schedule_on_route`: with the route fixed, e_T of each node in each slot is known, and one node's
+  part of G (eq. 7) is a path over its update slots: an update in slot v after one in slot u costs
+  the AoI run sum_{n=u+1..v} A(n) (eq. 6, capped), and the updates' e_T must fit its battery
+  (eq. 5). `node_schedule` solves that exactly by a DP over (last update slot, quanta spent). Nodes
+  alone may pick the same slot (eq. 8 allows one update per slot), so the nodes are solved in turn,
+  each with the slots of the others taken, until a round changes nothing (each step is exact for its
+  node, so G never rises).
+- `anneal_route`: simulated annealing over the moves, from a plan's route: swap two moves (the
+  cells between them shift by one cell each way), reverse a stretch, turn a there-and-back pair of
+  moves into another direction or into two stays. A route must stay on the grid and end on L_f in
+  slot tau + 1 (or arrive, and then stay). Deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from twin.model import IDLE, MOVE_DELTAS, Model, State
+
+_INF = np.iinfo(np.int64).max // 4
+# Rounds of the node-by-node repair of slots two nodes both picked (each round: every node once).
+REPAIR_ROUNDS = 6
+# Annealing: the temperature (cost units of G) falls geometrically from T0 to T1 over the run.
+ANNEAL_T0 = 6.0
+ANNEAL_T1 = 0.2
+
+
+@dataclass
+class RouteResult:
+    actions: list[int]
+    sum_aoi: float
+    evaluations: int
+    improvements: int
+
+
+def node_schedule(
+    quanta: np.ndarray, battery: int, first_run: np.ndarray, run: np.ndarray
+) -> tuple[int, list[int]]:
+    """(the least AoI total, its update slots) of one node on a fixed route, over slots 1..T.
+
+    quanta[v - 1]: e_T of an update in slot v (a value above `battery` where none can be sent);
+    first_run[v]: sum of A over slots 1..v with no update before; run[L]: the same over the L slots
+    after an update (A = 1, 2, .. capped). Updates in u_1 < .. < u_k cost first_run[u_1] +
+    sum run[u_{i+1} - u_i] + run[T - u_k] and sum quanta[u_i - 1] <= battery (eq. 5)."""
+    t_len = len(quanta)
+    levels = battery + 1
+    # best[v, e]: least AoI total of slots 1..v with an update in slot v, e quanta spent so far
+    best = np.full((t_len + 1, levels), _INF, dtype=np.int64)
+    came = np.full((t_len + 1, levels), -1, dtype=np.int64)
+    for v in range(1, t_len + 1):
+        q = int(quanta[v - 1])
+        if q > battery:
+            continue
+        # from the start (no update before v) or from an update in u < v
+        start = np.full(levels, _INF, dtype=np.int64)
+        start[q] = first_run[v]
+        if v > 1:
+            prior = best[1:v, : levels - q] + run[v - np.arange(1, v)][:, None]
+            arg = np.argmin(prior, axis=0)
+            low = prior[arg, np.arange(levels - q)]
+            better = low < start[q:]
+            start[q:] = np.where(better, low, start[q:])
+            came[v, q:] = np.where(better, arg + 1, -1)
+        best[v] = start
+    total = best[1:, :] + run[t_len - np.arange(1, t_len + 1)][:, None]
+    flat = int(np.argmin(total))
+    v, e = divmod(flat, levels)
+    v += 1
+    if total[v - 1, e] >= first_run[t_len]:
+        return int(first_run[t_len]), []
+    value = int(total[v - 1, e])
+    slots = []
+    while v > 0:
+        slots.append(v)
+        u = int(came[v, e])
+        e -= int(quanta[v - 1])
+        v = u if u > 0 else 0
+    return value, slots[::-1]
+
+
+class RouteScorer:
+    """`schedule_on_route` for many routes from one state (the AoI run tables built once)."""
+
+    def __init__(self, model: Model, state: State):
+        self.model, self.state = model, state
+        self.t_len = model.tau - state.slot + 1
+        k = np.arange(self.t_len + 1)
+        self.first_run = [model.aoi_run_total[j, a, k] for j, a in enumerate(state.aoi)]
+        self.run = [model.aoi_run_total[j, 1, k] for j in range(model.num_nodes)]
+        self.weights = model.weights
+
+    def cells(self, moves: list[int]) -> np.ndarray | None:
+        """Cell indices in slots state.slot..tau + 1 of the moves (None if the route does not end
+        on L_f); a move off the grid stays (eq. 2), and after an arrival the UAV stays."""
+        model = self.model
+        g = model.grid_size
+        x, y = self.state.cell
+        out = [model.cell_index((x, y))]
+        arrived = False
+        for k, v in enumerate(moves):
+            if not arrived:
+                dx, dy = MOVE_DELTAS[v] if v != IDLE else (0, 0)
+                if 0 <= x + dx < g and 0 <= y + dy < g:  # off the grid: the UAV stays (eq. 2)
+                    x, y = x + dx, y + dy
+            out.append(x * g + y)
+            arrived = arrived or (x * g + y == model.final_index and self.state.slot + k + 1 >= 2)
+        if out[-1] != model.final_index:
+            return None
+        return np.array(out)
+
+    def score(self, moves: list[int]) -> tuple[float, list[list[int]]] | None:
+        """(G of the best schedule found on the route, per node its update slots, 1-based from
+        state.slot) or None for a route that is not valid."""
+        route = self.cells(moves)
+        if route is None:
+            return None
+        model = self.model
+        final = model.final_index
+        here = route[: self.t_len]
+        slots = np.arange(self.state.slot, model.tau + 1)
+        closed = (here == final) & (slots >= 2)  # arrived: nothing is sent any more
+        quanta = model.transmit_quanta[here].T.copy()  # (M, T)
+        big = int(model.battery_max.max()) + 1
+        quanta[:, closed] = big
+        m = model.num_nodes
+        batteries = [int(b) for b in self.state.battery]
+        solo = [self._node(j, quanta[j], batteries[j]) for j in range(m)]
+        best_total, best_slots = math.inf, None
+        for order in _orders(m, solo):
+            values, chosen = [0] * m, [[] for _ in range(m)]
+            taken = np.zeros(self.t_len, dtype=bool)
+            for j in order:
+                values[j], chosen[j] = self._node(j, np.where(taken, big, quanta[j]), batteries[j])
+                taken[np.asarray(chosen[j], dtype=np.int64) - 1] = True
+            for _ in range(REPAIR_ROUNDS):
+                changed = False
+                for j in range(m):
+                    others = np.zeros(self.t_len, dtype=bool)
+                    for i in range(m):
+                        if i != j and chosen[i]:
+                            others[np.asarray(chosen[i]) - 1] = True
+                    value, picked = self._node(j, np.where(others, big, quanta[j]), batteries[j])
+                    if value < values[j]:
+                        values[j], chosen[j], changed = value, picked, True
+                if not changed:
+                    break
+            total = float(np.dot(self.weights, values))
+            if total < best_total - 1e-9:
+                best_total, best_slots = total, chosen
+            if all(values[j] == solo[j][0] for j in range(m)):
+                break  # no two nodes wanted the same slot: the nodes' optimum is the route's
+        return best_total, best_slots
+
+    def _node(self, j: int, quanta: np.ndarray, battery: int) -> tuple[int, list[int]]:
+        return node_schedule(quanta, battery, self.first_run[j], self.run[j])
+
+    def actions(self, moves: list[int], slots: list[list[int]]) -> list[int]:
+        """The twin's actions of the route and the schedule (idle after an arrival)."""
+        model = self.model
+        sender = [0] * self.t_len
+        for j, picked in enumerate(slots):
+            for v in picked:
+                sender[v - 1] = j + 1
+        route = self.cells(moves)
+        out = []
+        for k in range(self.t_len):
+            slot = self.state.slot + k
+            if slot >= 2 and route[k] == model.final_index:
+                out.append(model.encode_action(IDLE, 0))
+            else:
+                out.append(model.encode_action(moves[k], sender[k]))
+        return out
+
+
+def _orders(m: int, solo: list[tuple[int, list[int]]]) -> list[tuple[int, ...]]:
+    """Orders in which the nodes claim slots: the dearest (largest AoI total alone) first, then
+    each node first once."""
+    dearest = tuple(sorted(range(m), key=lambda j: -solo[j][0]))
+    found = [dearest]
+    for j in range(m):
+        order = (j,) + tuple(i for i in dearest if i != j)
+        if order not in found:
+            found.append(order)
+    return found
+
+
+def route_moves(model: Model, actions: list[int]) -> list[int]:
+    """The move indices of a plan (its stays after arrival included)."""
+    return [model.decode_action(a)[0] for a in model.complete(list(actions))]
+
+
+def schedule_on_route(model: Model, state: State, moves: list[int]) -> tuple[list[int], float] | None:
+    """(actions, G) of the best schedule found on the route of `moves` from `state` (G from
+    `state` on), or None if the route leaves the grid or does not end on L_f."""
+    scorer = RouteScorer(model, state)
+    scored = scorer.score(moves)
+    if scored is None:
+        return None
+    value, slots = scored
+    return scorer.actions(moves, slots), value
+
+
+_OPPOSITE = {0: 1, 1: 0, 2: 3, 3: 2}
+
+
+def _neighbour(moves: list[int], rng: np.random.Generator) -> list[int]:
+    """One random change of the route that keeps its length and its end (see the module)."""
+    t_len = len(moves)
+    new = list(moves)
+    kind = rng.integers(4)
+    k, last = sorted(int(i) for i in rng.choice(t_len, size=2, replace=False))
+    if kind == 0:  # swap: the cells between shift
+        new[k], new[last] = new[last], new[k]
+    elif kind == 1:  # reverse a stretch (short ones more often)
+        last = min(t_len - 1, k + 1 + int(rng.geometric(0.15)))
+        new[k : last + 1] = new[k : last + 1][::-1]
+    else:  # a pair of opposite moves (or two stays) becomes another pair, or two stays
+        pairs = [i for i in range(k + 1, t_len) if _pairs(new[k], new[i])]
+        if not pairs:
+            new[k], new[last] = new[last], new[k]
+            return new
+        last = pairs[int(rng.integers(len(pairs)))]
+        choices = [(d, _OPPOSITE[d]) for d in range(4)] + [(IDLE, IDLE)]
+        a, b = choices[int(rng.integers(len(choices)))]
+        if kind == 3 and rng.random() < 0.5:
+            a, b = b, a
+        new[k], new[last] = a, b
+    return new
+
+
+def _pairs(a: int, b: int) -> bool:
+    return (a == IDLE and b == IDLE) or (a != IDLE and b != IDLE and _OPPOSITE[a] == b)
+
+
+def anneal_route(
+    model: Model,
+    state: State,
+    actions: list[int],
+    *,
+    seconds: float,
+    seed: int = 0,
+    t0: float = ANNEAL_T0,
+    t1: float = ANNEAL_T1,
+    evaluations: int | None = None,
+) -> RouteResult:
+    """The best plan simulated annealing over the route of `actions` (from `state`) finds in
+    `seconds` (or `evaluations` routes): each route scored by `RouteScorer.score`."""
+    scorer = RouteScorer(model, state)
+    moves = route_moves(model, actions)[: scorer.t_len]
+    scored = scorer.score(moves)
+    if scored is None:
+        raise ValueError("the plan's route does not end on the final cell")
+    rng = np.random.default_rng(seed)
+    current, current_value = moves, scored[0]
+    best, best_value, best_slots = moves, scored[0], scored[1]
+    started = time.perf_counter()
+    count = improvements = 0
+    while True:
+        elapsed = time.perf_counter() - started
+        if elapsed > seconds or (evaluations is not None and count >= evaluations):
+            break
+        share = min(1.0, elapsed / seconds) if evaluations is None else count / max(1, evaluations)
+        temperature = t0 * (t1 / t0) ** share
+        trial = _neighbour(current, rng)
+        found = scorer.score(trial)
+        count += 1
+        if found is None:
+            continue
+        value, slots = found
+        if value <= current_value or rng.random() < math.exp((current_value - value) / temperature):
+            current, current_value = trial, value
+            if value < best_value - 1e-9:
+                best, best_value, best_slots = trial, value, slots
+                improvements += 1
+    return RouteResult(scorer.actions(best, best_slots), best_value, count, improvements)
