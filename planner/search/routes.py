@@ -136,6 +136,9 @@ class RouteScorer:
         m = model.num_nodes
         batteries = [int(b) for b in self.state.battery]
         solo = [self._node(j, quanta[j], batteries[j]) for j in range(m)]
+        claimed = [v for _, picked in solo for v in picked]
+        if len(claimed) == len(set(claimed)):  # no two nodes want one slot: the nodes' optimum
+            return float(np.dot(self.weights, [value for value, _ in solo])), [p for _, p in solo]
         best_total, best_slots = math.inf, None
         for order in _orders(m, solo):
             values, chosen = [0] * m, [[] for _ in range(m)]
@@ -158,8 +161,6 @@ class RouteScorer:
             total = float(np.dot(self.weights, values))
             if total < best_total - 1e-9:
                 best_total, best_slots = total, chosen
-            if all(values[j] == solo[j][0] for j in range(m)):
-                break  # no two nodes wanted the same slot: the nodes' optimum is the route's
         return best_total, best_slots
 
     def _node(self, j: int, quanta: np.ndarray, battery: int) -> tuple[int, list[int]]:
