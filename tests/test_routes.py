@@ -14,6 +14,7 @@ from planner.search.routes import (
     node_schedule,
     route_moves,
     schedule_on_route,
+    tour_search,
 )
 from planner.search.solver import solve_exact
 from twin.model import Model
@@ -75,3 +76,15 @@ def test_annealing_returns_a_feasible_plan_no_worse_than_its_start():
     assert found.evaluations == 40
     assert model.sum_aoi(found.actions) == pytest.approx(found.sum_aoi)  # replayed, each action checked
     assert found.sum_aoi <= model.sum_aoi(start) + 1e-6
+
+
+def test_waypoint_tours_replay_to_their_g_best_first():
+    model = Model(load_scenario("paper-2"))
+    tours = tour_search(model, model.initial_state(), keep=2)
+    assert tours
+    values = [value for value, _, _ in tours]
+    assert values == sorted(values)
+    optimum = solve_exact(model).sum_aoi
+    for value, actions, label in tours:
+        assert model.sum_aoi(actions) == pytest.approx(value), label  # replayed, each action checked
+        assert value >= optimum - 1e-9

@@ -20,6 +20,7 @@ scored by the best schedule on it:
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -285,3 +286,115 @@ def anneal_route(
                 best, best_value, best_slots = trial, value, slots
                 improvements += 1
     return RouteResult(scorer.actions(best, best_slots), best_value, count, improvements)
+
+
+# Waypoint tours (`tour_search`): each node's waypoint starts its cell pulled this many cells toward
+# the nodes' centroid; the best TOUR_KEEP tours then move one waypoint a cell at a time while G falls.
+TOUR_PULLS = (0, 1, 2, 3, 4, 5)
+TOUR_KEEP = 6
+TOUR_MAX_DWELL = 4  # slots a tour may stay at a waypoint
+_STEPS = ((1, 0), (-1, 0), (0, 1), (0, -1))
+
+
+def _patterns(model: Model) -> list[tuple[int, ...]]:
+    """Visiting patterns: the cyclic orders of the nodes (`tours._orders`), and for up to 4 nodes
+    the cycles of M + 1 visits with each node at least once and never the same twice in a row
+    (one node visited twice per cycle: a b c b), each cycle once (up to rotation)."""
+    from planner.search.tours import _orders  # tours imports the corridor search; only here
+
+    found = list(_orders(model))
+    m = model.num_nodes
+    if m in (3, 4):
+        cycles = set()
+        for seq in itertools.product(range(m), repeat=m + 1):
+            if len(set(seq)) < m or any(seq[k] == seq[k - 1] for k in range(m + 1)):
+                continue
+            rotations = [seq[k:] + seq[:k] for k in range(m + 1)]
+            cycles.add(min(rotations))
+        found += sorted(cycles)
+    return found
+
+
+def tour_search(
+    model: Model, state: State, *, deadline: float | None = None, keep: int = TOUR_KEEP
+) -> list[tuple[float, list[int], str]]:
+    """Waypoint tours from `state`, best first: (G, actions, label). A tour visits one waypoint
+    per node in a pattern (`_patterns`), over and over, then heads for L_f in time
+    (`tours.tour_moves`); its schedule is `RouteScorer.score`'s. The `keep` best of the pulled tours
+    (`TOUR_PULLS`) then each move one waypoint by a cell, or stay a slot more or less at one,
+    while that lowers G."""
+    from planner.search.tours import tour_moves
+
+    scorer = RouteScorer(model, state)
+    g = model.grid_size
+    cells = [node.cell for node in model.scenario.nodes]
+    centre = np.mean(np.array(cells, dtype=float), axis=0)
+
+    def pulled(cell: tuple[int, int], pull: int) -> tuple[int, int]:
+        point = np.array(cell, dtype=float)
+        for _ in range(pull):
+            d = centre - point
+            if abs(d[0]) < 0.5 and abs(d[1]) < 0.5:
+                break
+            axis = 0 if abs(d[0]) >= abs(d[1]) else 1
+            point[axis] += 1 if d[axis] > 0 else -1
+        return (int(point[0]), int(point[1]))
+
+    seen: dict[tuple, tuple[float, list[int], list[list[int]]] | None] = {}
+
+    def scored(pattern: tuple[int, ...], points: tuple[tuple[int, int], ...], dwells: tuple[int, ...]):
+        key = (pattern, points, dwells)
+        if key not in seen:
+            # a waypoint given 1 + d times: the UAV stays there d slots (tour_moves advances once a slot)
+            waypoints = [points[j] for j in pattern for _ in range(1 + dwells[j])]
+            moves = tour_moves(model, state, waypoints)
+            moves = moves + [IDLE] * (scorer.t_len - len(moves))
+            found = scorer.score(moves)
+            seen[key] = None if found is None else (found[0], moves, found[1])
+        return seen[key]
+
+    def expired() -> bool:
+        return deadline is not None and time.perf_counter() > deadline
+
+    m = model.num_nodes
+    ranked = []
+    for pattern in _patterns(model):
+        for pull in TOUR_PULLS:
+            points = tuple(pulled(c, pull) for c in cells)
+            found = scored(pattern, points, (0,) * m)
+            if found is not None:
+                ranked.append((found[0], pattern, points, (0,) * m))
+            if expired():
+                break
+    ranked = sorted(set(ranked))[:keep]
+    tours, done = [], set()
+    for value, pattern, points, dwells in ranked:
+        improved = True
+        while improved and not expired():
+            improved = False
+            trials = []
+            for j in range(m):
+                for dx, dy in _STEPS:
+                    x, y = points[j][0] + dx, points[j][1] + dy
+                    if 0 <= x < g and 0 <= y < g:
+                        trials.append((points[:j] + ((x, y),) + points[j + 1 :], dwells))
+                for d in (dwells[j] - 1, dwells[j] + 1):
+                    if 0 <= d <= TOUR_MAX_DWELL:
+                        trials.append((points, dwells[:j] + (d,) + dwells[j + 1 :]))
+            for trial_points, trial_dwells in trials:
+                found = scored(pattern, trial_points, trial_dwells)
+                if found is not None and found[0] < value - 1e-9:
+                    value, points, dwells, improved = found[0], trial_points, trial_dwells, True
+        if (pattern, points, dwells) in done:
+            continue
+        done.add((pattern, points, dwells))
+        _, moves, slots = seen[(pattern, points, dwells)]
+        label = (
+            "waypoint tour "
+            + "-".join(str(j + 1) for j in pattern)
+            + " at "
+            + " ".join(f"{list(points[j])}" + (f" (+{dwells[j]})" if dwells[j] else "") for j in range(m))
+        )
+        tours.append((value, scorer.actions(moves, slots), label))
+    tours.sort(key=lambda t: t[0])
+    return tours
