@@ -323,22 +323,12 @@ def tour_search(
     (`tours.tour_moves`); its schedule is `RouteScorer.score`'s. The `keep` best of the pulled tours
     (`TOUR_PULLS`) then each move one waypoint by a cell, or stay a slot more or less at one,
     while that lowers G."""
-    from planner.search.tours import tour_moves
+    from planner.search.tours import pulled, tour_moves
 
     scorer = RouteScorer(model, state)
     g = model.grid_size
     cells = [node.cell for node in model.scenario.nodes]
     centre = np.mean(np.array(cells, dtype=float), axis=0)
-
-    def pulled(cell: tuple[int, int], pull: int) -> tuple[int, int]:
-        point = np.array(cell, dtype=float)
-        for _ in range(pull):
-            d = centre - point
-            if abs(d[0]) < 0.5 and abs(d[1]) < 0.5:
-                break
-            axis = 0 if abs(d[0]) >= abs(d[1]) else 1
-            point[axis] += 1 if d[axis] > 0 else -1
-        return (int(point[0]), int(point[1]))
 
     seen: dict[tuple, tuple[float, list[int], list[list[int]]] | None] = {}
 
@@ -360,7 +350,7 @@ def tour_search(
     ranked = []
     for pattern in _patterns(model):
         for pull in TOUR_PULLS:
-            points = tuple(pulled(c, pull) for c in cells)
+            points = tuple(pulled(c, centre, pull) for c in cells)
             found = scored(pattern, points, (0,) * m)
             if found is not None:
                 ranked.append((found[0], pattern, points, (0,) * m))

@@ -90,20 +90,22 @@ def _orders(model: Model) -> list[tuple[int, ...]]:
     return found
 
 
+def pulled(cell: tuple[int, int], centre: np.ndarray, pull: int) -> tuple[int, int]:
+    """`cell` moved `pull` cells toward `centre`, each along the axis of the larger gap."""
+    point = np.array(cell, dtype=float)
+    for _ in range(pull):
+        d = centre - point
+        if abs(d[0]) < 0.5 and abs(d[1]) < 0.5:
+            break
+        axis = 0 if abs(d[0]) >= abs(d[1]) else 1
+        point[axis] += 1 if d[axis] > 0 else -1
+    return (int(point[0]), int(point[1]))
+
+
 def _waypoints(model: Model, order: tuple[int, ...], pull: int) -> list[tuple[int, int]]:
     cells = np.array([model.scenario.nodes[j].cell for j in order], dtype=float)
     centre = cells.mean(axis=0)
-    points = []
-    for cell in cells:
-        point = cell.copy()
-        for _ in range(pull):
-            d = centre - point
-            if abs(d[0]) < 0.5 and abs(d[1]) < 0.5:
-                break
-            axis = 0 if abs(d[0]) >= abs(d[1]) else 1
-            point[axis] += 1 if d[axis] > 0 else -1
-        points.append((int(point[0]), int(point[1])))
-    return points
+    return [pulled((int(c[0]), int(c[1])), centre, pull) for c in cells]
 
 
 def _cycle_length(points: tuple[tuple[int, int], ...]) -> int:
