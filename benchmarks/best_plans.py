@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/best_plans.py [--plan-seconds S] [--only NAME ...] [--exact]
      [--polish S] [--restarts S] [--polish-starts N --polish-radii R.. --polish-fractions F..
-     --polish-width W --polish-scale M --polish-max-scale M]
+     --polish-width W --polish-scale M --polish-max-scale M] [--tours K] [--route S [--seed N]]
 For each instance it runs `auto` (the shipped DQN as a seed, as `planner solve` does) with the
 budget, and with `--exact` the unbudgeted exact search seeded with the best G known, and keeps a plan
 only if its G, replayed in the twin, is below the one stored: the file only improves; each
@@ -12,7 +12,10 @@ found it, its seconds and whether it is proven optimal. tests/test_best_plans.py
 The local search is deterministic: a second --polish from the plan it left finds nothing, so the
 --polish-* options vary what it explores (restart slots, corridor radii and windows, widths), and
 --restarts with --polish perturbs the plan (another action at a quarter and half of tau, auto for the
-rest) and polishes each perturbed plan.
+rest) and polishes each perturbed plan. --tours K offers the best waypoint tour of
+planner/search/routes.py (`tour_search`, its K best pulled tours descended); --route S re-schedules
+the stored plan's route node by node and anneals the route S seconds; with --polish, the local search
+follows either.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from planner.cli.commands import auto_policy  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
 from planner.search.bounds import LowerBound, cost_units  # noqa: E402
 from planner.search.local import improve  # noqa: E402
-from planner.search.routes import anneal_route  # noqa: E402
+from planner.search.routes import anneal_route, tour_search  # noqa: E402
 from planner.search.rows import RowBound  # noqa: E402
 from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
 from twin.model import Model  # noqa: E402
@@ -195,6 +198,14 @@ def main() -> None:
         " node by node, then S seconds of annealing over the route; with --polish, the local search after)",
     )
     parser.add_argument("--seed", type=int, default=0, help="the route search's random seed")
+    parser.add_argument(
+        "--tours",
+        type=int,
+        default=0,
+        metavar="K",
+        help="only the waypoint tours (planner/search/routes.py: tour_search, its K best pulled tours"
+        " descended); with --polish, the local search from the best",
+    )
     # what the polish explores (the search is deterministic: the same ones again find nothing)
     parser.add_argument("--polish-starts", type=int, help="restart slots per cycle (auto: 8)")
     parser.add_argument("--polish-radii", type=int, nargs="+", help="corridor radii (auto: 1 2 3)")
@@ -212,6 +223,17 @@ def main() -> None:
     plans = load_best_plans()
     for name in args.only or INSTANCES:
         model = Model(load_scenario(name))
+        if args.tours:
+            started = time.perf_counter()
+            value, actions, method = tour_search(model, model.initial_state(), keep=args.tours)[0]
+            method += f" ({args.tours} tours descended)"
+            if args.polish:
+                actions, _ = polish(model, actions, args.polish, **explore_options(args))
+                method += f", local search {args.polish:g} s"
+            kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
+            print(f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} {'kept' * kept}", flush=True)
+            save(plans)
+            continue
         if args.route:
             started = time.perf_counter()
             stored = model.complete(list(plans[name]["actions"]))
