@@ -222,7 +222,9 @@ def _neighbour(moves: list[int], rng: np.random.Generator) -> list[int]:
     new = list(moves)
     kind = rng.integers(4)
     k, last = sorted(int(i) for i in rng.choice(t_len, size=2, replace=False))
-    if kind == 0:  # swap: the cells between shift
+    if kind == 0:  # swap: the cells between shift (a short stretch half the time)
+        if rng.random() < 0.5:
+            last = min(t_len - 1, k + int(rng.geometric(0.1)))
         new[k], new[last] = new[last], new[k]
     elif kind == 1:  # reverse a stretch (short ones more often)
         last = min(t_len - 1, k + 1 + int(rng.geometric(0.15)))
