@@ -17,6 +17,7 @@ from planner.search.routes import (
     tour_search,
 )
 from planner.search.solver import solve_exact
+from planner.search.tours import tour_seeds
 from twin.model import Model
 from twin.scenario import load_scenario
 
@@ -88,3 +89,12 @@ def test_waypoint_tours_replay_to_their_g_best_first():
     for value, actions, label in tours:
         assert model.sum_aoi(actions) == pytest.approx(value), label  # replayed, each action checked
         assert value >= optimum - 1e-9
+
+
+def test_tour_seeds_scheduled_node_by_node_are_no_worse_and_replay():
+    model = Model(load_scenario("paper-5-k4"))
+    beam = tour_seeds(model, model.initial_state())
+    both = tour_seeds(model, model.initial_state(), node_schedules=True)
+    # where the batteries bind the beam on a fixed route spends them early (measured: 1237 vs 901.67)
+    assert both[0].sum_aoi < beam[0].sum_aoi - 1.0
+    assert model.sum_aoi(both[0].actions) == pytest.approx(both[0].sum_aoi)

@@ -9,13 +9,17 @@ scored by the best schedule on it:
   part of G (eq. 7) is a path over its update slots: an update in slot v after one in slot u costs
   the AoI run sum_{n=u+1..v} A(n) (eq. 6, capped), and the updates' e_T must fit its battery
   (eq. 5). `node_schedule` solves that exactly by a DP over (last update slot, quanta spent). Nodes
-  alone may pick the same slot (eq. 8 allows one update per slot), so the nodes are solved in turn,
+  alone may pick the same slot (w(n) names one node: one update per slot), so the nodes are solved in turn,
   each with the slots of the others taken, until a round changes nothing (each step is exact for its
   node, so G never rises).
+- `tour_search`: waypoint tours, one waypoint per node visited in a cyclic pattern (every node once,
+  or one of them twice a cycle), the waypoints first pulled toward the nodes' centroid, then moved a
+  cell at a time, and given stays, while G falls. On paper-5-k4 a tour 1-2-3 at (3, 7), (3, 1),
+  (6, 1) (an 18-slot cycle) gives 787.67, where the stored plan's route gave 824.67.
 - `anneal_route`: simulated annealing over the moves, from a plan's route: swap two moves (the
   cells between them shift by one cell each way), reverse a stretch, turn a there-and-back pair of
-  moves into another direction or into two stays. A route must stay on the grid and end on L_f in
-  slot tau + 1 (or arrive, and then stay). Deterministic for a seed.
+  moves into another direction or into two stays. A route must end on L_f in slot tau + 1 (or
+  arrive, and then stay); a move off the grid stays (eq. 2). Deterministic for a seed.
 """
 
 from __future__ import annotations

@@ -132,10 +132,17 @@ def tour_seeds(
     deadline: float | None = None,
     bound: LowerBound | None = None,
     width: int = SCHEDULE_WIDTH,
+    node_schedules: bool = False,
 ) -> list[Seed]:
-    """Every tour's plan with its G, best first (as many as the deadline allows)."""
+    """Every tour's plan with its G, best first (as many as the deadline allows). With
+    `node_schedules`, each tour's schedule is the better of the beam's and the node-by-node DP's
+    (`routes.RouteScorer`): where the batteries bind the beam on a fixed route spends them early
+    (paper-5-k4's best tour: 1237 by the beam, 901.67 node by node)."""
+    from planner.search.routes import RouteScorer  # routes imports this module
+
     weights, _, _ = cost_units(model)
     bound = bound or RowBound(model, weights)
+    scorer = RouteScorer(model, state) if node_schedules else None
     tours = {}
     for pull in PULLS:
         for order in _orders(model):
@@ -153,5 +160,12 @@ def tour_seeds(
             break
         if actions is not None:
             seeds.append(Seed(actions, _sum_aoi_from(model, state, actions), tours[points]))
+        if scorer is not None:
+            scored = scorer.score(moves + [IDLE] * (scorer.t_len - len(moves)))
+            if scored is not None and (actions is None or scored[0] < seeds[-1].sum_aoi - 1e-9):
+                scheduled = scorer.actions(moves + [IDLE] * (scorer.t_len - len(moves)), scored[1])
+                seeds.append(
+                    Seed(scheduled, _sum_aoi_from(model, state, scheduled), tours[points] + ", node DP")
+                )
     seeds.sort(key=lambda s: s.sum_aoi)
     return seeds
