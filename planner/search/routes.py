@@ -59,6 +59,11 @@ def node_schedule(
     after an update (A = 1, 2, .. capped). Updates in u_1 < .. < u_k cost first_run[u_1] +
     sum run[u_{i+1} - u_i] + run[T - u_k] and sum quanta[u_i - 1] <= battery (eq. 5)."""
     t_len = len(quanta)
+    if battery > 0:  # the battery ignored first: where its optimum fits the battery, it is the answer
+        open_slots = np.where(quanta <= battery, 0, 1)
+        value, slots = node_schedule(open_slots, 0, first_run, run)
+        if sum(int(quanta[v - 1]) for v in slots) <= battery:
+            return value, slots
     levels = battery + 1
     # best[v, e]: least AoI total of slots 1..v with an update in slot v, e quanta spent so far
     best = np.full((t_len + 1, levels), _INF, dtype=np.int64)
