@@ -225,7 +225,7 @@ def main() -> None:
         model = Model(load_scenario(name))
         if args.tours:
             started = time.perf_counter()
-            value, actions, method = tour_search(model, model.initial_state(), keep=args.tours)[0]
+            value, actions, method, _ = tour_search(model, model.initial_state(), keep=args.tours)[0]
             method += f" ({args.tours} tours descended)"
             if args.polish:
                 actions, _ = polish(model, actions, args.polish, **explore_options(args))

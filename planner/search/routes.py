@@ -328,12 +328,12 @@ def _patterns(model: Model) -> list[tuple[int, ...]]:
 
 def tour_search(
     model: Model, state: State, *, deadline: float | None = None, keep: int = TOUR_KEEP
-) -> list[tuple[float, list[int], str]]:
-    """Waypoint tours from `state`, best first: (G, actions, label). A tour visits one waypoint
-    per node in a pattern (`_patterns`), over and over, then heads for L_f in time
-    (`tours.tour_moves`); its schedule is `RouteScorer.score`'s. The `keep` best of the pulled tours
-    (`TOUR_PULLS`) then each move one waypoint by a cell, or stay a slot more or less at one,
-    while that lowers G."""
+) -> list[tuple[float, list[int], str, tuple]]:
+    """Waypoint tours from `state`, best first: (G, actions, label, (pattern, waypoints,
+    stays)). A tour visits one waypoint per node in a pattern (`_patterns`), over and over, then
+    heads for L_f in time (`tours.tour_moves`); its schedule is `RouteScorer.score`'s. The `keep`
+    best of the pulled tours (`TOUR_PULLS`) then each move one waypoint by a cell, or stay a slot
+    more or less at one, while that lowers G."""
     from planner.search.tours import pulled, tour_moves
 
     scorer = RouteScorer(model, state)
@@ -396,6 +396,91 @@ def tour_search(
             + " at "
             + " ".join(f"{list(points[j])}" + (f" (+{dwells[j]})" if dwells[j] else "") for j in range(m))
         )
-        tours.append((value, scorer.actions(moves, slots), label))
+        tours.append((value, scorer.actions(moves, slots), label, (pattern, points, dwells)))
     tours.sort(key=lambda t: t[0])
     return tours
+
+
+def drift_moves(
+    model: Model,
+    state: State,
+    pattern: tuple[int, ...],
+    first: tuple[tuple[int, int], ...],
+    last: tuple[tuple[int, int], ...],
+    dwells: tuple[int, ...],
+) -> list[int]:
+    """The moves of a tour whose waypoints drift from `first` (in slot state.slot) to `last` (in
+    slot tau), rounded to cells, then to L_f in time (as `tours.tour_moves`)."""
+    from planner.search.tours import _toward
+
+    final = model.scenario.final
+    cell, moves, k, stay = state.cell, [], 0, 0
+    span = max(1, model.tau - state.slot)
+    for slot in range(state.slot, model.tau + 1):
+        if slot >= 2 and cell == final:
+            break
+        share = (slot - state.slot) / span
+        j = pattern[k]
+        target = tuple(int(round(a + (b - a) * share)) for a, b in zip(first[j], last[j]))
+        if cell == target:
+            if stay < dwells[j]:
+                stay += 1
+                moves.append(IDLE)
+                continue
+            stay, k = 0, (k + 1) % len(pattern)
+            j = pattern[k]
+            target = tuple(int(round(a + (b - a) * share)) for a, b in zip(first[j], last[j]))
+        step = _toward(cell, target)
+        nxt = (cell[0] + step[0], cell[1] + step[1])
+        if abs(nxt[0] - final[0]) + abs(nxt[1] - final[1]) > model.tau - slot:
+            step = _toward(cell, final)
+            nxt = (cell[0] + step[0], cell[1] + step[1])
+        moves.append(MOVE_DELTAS.index(step) if step != (0, 0) else IDLE)
+        cell = nxt
+    return moves
+
+
+def drift_search(
+    model: Model, state: State, tour: tuple, *, deadline: float | None = None
+) -> tuple[float, list[int], str]:
+    """From a tour of `tour_search` (its pattern, waypoints, stays), the waypoints' start and end
+    cells (`drift_moves`) moved a cell at a time while G falls: (G, actions, label)."""
+    pattern, points, dwells = tour
+    scorer = RouteScorer(model, state)
+    g = model.grid_size
+    seen: dict[tuple, tuple | None] = {}
+
+    def scored(first, last):
+        if (first, last) not in seen:
+            moves = drift_moves(model, state, pattern, first, last, dwells)
+            moves = moves + [IDLE] * (scorer.t_len - len(moves))
+            found = scorer.score(moves)
+            seen[(first, last)] = None if found is None else (found[0], moves, found[1])
+        return seen[(first, last)]
+
+    first = last = points
+    value = scored(first, last)[0]
+    improved = True
+    while improved and not (deadline is not None and time.perf_counter() > deadline):
+        improved = False
+        for end in (0, 1):
+            for j in range(model.num_nodes):
+                for dx, dy in _STEPS:
+                    ends = [first, last]
+                    x, y = ends[end][j][0] + dx, ends[end][j][1] + dy
+                    if not (0 <= x < g and 0 <= y < g):
+                        continue
+                    ends[end] = ends[end][:j] + ((x, y),) + ends[end][j + 1 :]
+                    found = scored(ends[0], ends[1])
+                    if found is not None and found[0] < value - 1e-9:
+                        value, first, last, improved = found[0], ends[0], ends[1], True
+    _, moves, slots = seen[(first, last)]
+    label = (
+        "drifting tour "
+        + "-".join(str(j + 1) for j in pattern)
+        + " from "
+        + " ".join(f"{list(p)}" for p in first)
+        + " to "
+        + " ".join(f"{list(p)}" for p in last)
+    )
+    return value, scorer.actions(moves, slots), label
