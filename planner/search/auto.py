@@ -172,9 +172,7 @@ def solve_auto(
     bound = RowBound(model, weights)
     # 3. tours (first: on large fields they are the best seed, and cheap)
     try:
-        for seed in tour_seeds(model, state, deadline=until(TOURS_SHARE), bound=bound, node_schedules=True)[
-            :1
-        ]:
+        for seed in tour_seeds(model, state, deadline=until(TOURS_SHARE), bound=bound)[:1]:
             offer("tours", seed.actions)
     except _Expired:
         pass

@@ -137,7 +137,9 @@ def tour_seeds(
     """Every tour's plan with its G, best first (as many as the deadline allows). With
     `node_schedules`, each tour's schedule is the better of the beam's and the node-by-node DP's
     (`routes.RouteScorer`): where the batteries bind the beam on a fixed route spends them early
-    (paper-5-k4's best tour: 1237 by the beam, 901.67 node by node)."""
+    (paper-5-k4's best tour: 1237 by the beam, 901.67 node by node). Off in auto: at 10 s its plan
+    was the same with it on paper-5-k4, paper-3-e128 and e64, paper-4-tau100 (the DQN's seed won),
+    and the DP's cost (tau^2 x e_max per node and round) is not bounded by the deadline."""
     from planner.search.routes import RouteScorer  # routes imports this module
 
     weights, _, _ = cost_units(model)
