@@ -414,8 +414,10 @@ def drift_moves(
     from planner.search.tours import _toward
 
     final = model.scenario.final
-    cell, moves, k, stay = state.cell, [], 0, 0
+    cell, moves, stay = state.cell, [], 0
     span = max(1, model.tau - state.slot)
+    # the nearest waypoint first, as tours.tour_moves
+    k = min(range(len(pattern)), key=lambda i: sum(abs(a - c) for a, c in zip(first[pattern[i]], cell)))
     for slot in range(state.slot, model.tau + 1):
         if slot >= 2 and cell == final:
             break
