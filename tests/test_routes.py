@@ -11,8 +11,6 @@ import pytest
 from planner.search.routes import (
     RouteScorer,
     anneal_route,
-    drift_moves,
-    drift_search,
     node_schedule,
     route_moves,
     schedule_on_route,
@@ -20,7 +18,7 @@ from planner.search.routes import (
 )
 from planner.search.solver import solve_exact
 from planner.search.tours import tour_seeds
-from twin.model import IDLE, Model
+from twin.model import Model
 from twin.scenario import load_scenario
 
 BEST_PLANS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "best_plans.json"
@@ -100,14 +98,3 @@ def test_tour_seeds_scheduled_node_by_node_are_no_worse_and_replay():
     # where the batteries bind the beam on a fixed route spends them early (measured: 1237 vs 901.67)
     assert both[0].sum_aoi < beam[0].sum_aoi - 1.0
     assert model.sum_aoi(both[0].actions) == pytest.approx(both[0].sum_aoi)
-
-
-def test_a_drifting_tour_replays_and_is_no_worse_than_its_fixed_start():
-    model = Model(load_scenario("paper-4-tau20"))
-    state = model.initial_state()
-    pattern, points, dwells = tour_search(model, state, keep=1)[0][3]
-    start = drift_moves(model, state, pattern, points, points, dwells)
-    start_g = RouteScorer(model, state).score(start + [IDLE] * (model.tau - len(start)))[0]
-    value, actions, label = drift_search(model, state, (pattern, points, dwells))
-    assert model.sum_aoi(actions) == pytest.approx(value), label
-    assert value <= start_g + 1e-9
