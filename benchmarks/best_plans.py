@@ -1,9 +1,9 @@
 """The best plan known for each instance of scenarios 3-5: benchmarks/results/best_plans.json.
 
 Run: .venv/bin/python benchmarks/best_plans.py [--plan-seconds S] [--only NAME ...] [--exact]
-     [--lagrange N [--seed K]]
+     [--lagrange N [--prices P..] [--seed K]] [--retime SOURCE]
      [--polish S] [--restarts S] [--polish-starts N --polish-radii R.. --polish-fractions F..
-     --polish-width W --polish-scale M --polish-max-scale M]
+     --polish-width W --polish-scale M --polish-max-scale M] [--tours K] [--route S [--seed N]]
 For each instance it runs `auto` (the shipped DQN as a seed, as `planner solve` does) with the
 budget, and with `--exact` the unbudgeted exact search seeded with the best G known, and keeps a plan
 only if its G, replayed in the twin, is below the one stored: the file only improves; each
@@ -13,10 +13,13 @@ found it, its seconds and whether it is proven optimal. tests/test_best_plans.py
 The local search is deterministic: a second --polish from the plan it left finds nothing, so the
 --polish-* options vary what it explores (restart slots, corridor radii and windows, widths), and
 --restarts with --polish perturbs the plan (another action at a quarter and half of tau, auto for the
-rest) and polishes each perturbed plan. --lagrange N starts instead from the routes of the dual
-relaxation (planner/search/lagrange.py) at the root dual's prices and N + 2 prices around them, each
-repaired to feasible and polished --polish seconds (paper-4-tau50 214 -> 210.33, tau80 449.67 ->
-423.33, then 418 by --polish 60 --polish-radii 2 4 6 --polish-fractions 0.0625 0.125 --polish-width 800).
+rest) and polishes each perturbed plan. --tours K offers the best waypoint tour of
+planner/search/routes.py (`tour_search`, its K best pulled tours descended); --route S re-schedules
+the stored plan's route node by node and anneals the route S seconds; with --polish, the local search
+follows either. --lagrange N starts instead from the routes of the dual relaxation
+(planner/search/lagrange.py) at the root dual's prices and N + 2 prices around them, each repaired to
+feasible and polished --polish seconds (paper-4-tau50 214 -> 210.33, tau80 449.67 -> 423.33, then 418
+by --polish 60 --polish-radii 2 4 6 --polish-fractions 0.0625 0.125 --polish-width 800).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from planner.search.lagrange import (  # noqa: E402
     schedule_on_route,
 )
 from planner.search.local import improve  # noqa: E402
+from planner.search.routes import anneal_route, tour_search  # noqa: E402
 from planner.search.rows import RowBound  # noqa: E402
 from planner.search.seeds import retimed_routes  # noqa: E402
 from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
@@ -273,6 +277,25 @@ def main() -> None:
         " from each restart's plan)"
     )
     parser.add_argument("--polish", type=float, default=0.0, help=polish_help)
+    parser.add_argument(
+        "--route",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="only the route search from the stored plan (planner/search/routes.py: its route re-scheduled"
+        " node by node, then S seconds of annealing over the route; with --polish, the local search after)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="the random seed of the route search and of --lagrange's prices"
+    )
+    parser.add_argument(
+        "--tours",
+        type=int,
+        default=0,
+        metavar="K",
+        help="only the waypoint tours (planner/search/routes.py: tour_search, its K best pulled tours"
+        " descended); with --polish, the local search from the best",
+    )
     # what the polish explores (the search is deterministic: the same ones again find nothing)
     parser.add_argument("--polish-starts", type=int, help="restart slots per cycle (auto: 8)")
     parser.add_argument("--polish-radii", type=int, nargs="+", help="corridor radii (auto: 1 2 3)")
@@ -311,7 +334,6 @@ def main() -> None:
         default=ROUTE_TABLE_ENTRIES,
         help="one slot's relaxed table for the routes (--lagrange; memory tau x this x 4 bytes)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="the random prices' seed (--lagrange)")
     args = parser.parse_args()
     print("load:", os.getloadavg(), flush=True)
     plans = load_best_plans()
@@ -334,6 +356,34 @@ def main() -> None:
                 args.prices,
                 args.route_entries,
             )
+            continue
+        if args.tours:
+            started = time.perf_counter()
+            value, actions, method, _ = tour_search(model, model.initial_state(), keep=args.tours)[0]
+            method += f" ({args.tours} tours descended)"
+            if args.polish:
+                actions, _ = polish(model, actions, args.polish, **explore_options(args))
+                method += f", local search {args.polish:g} s"
+            kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
+            print(f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} {'kept' * kept}", flush=True)
+            save(plans)
+            continue
+        if args.route:
+            started = time.perf_counter()
+            stored = model.complete(list(plans[name]["actions"]))
+            found = anneal_route(model, model.initial_state(), stored, seconds=args.route, seed=args.seed)
+            method = f"route search {args.route:g} s (seed {args.seed}) from the stored plan"
+            actions = found.actions
+            if args.polish:
+                actions, _ = polish(model, actions, args.polish, **explore_options(args))
+                method += f", local search {args.polish:g} s"
+            kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
+            print(
+                f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} ({found.evaluations} routes, "
+                f"{found.improvements} better) {'kept' * kept}  load {os.getloadavg()[0]:.1f}",
+                flush=True,
+            )
+            save(plans)
             continue
         if args.polish and not args.restarts:
             started = time.perf_counter()

@@ -90,20 +90,22 @@ def _orders(model: Model) -> list[tuple[int, ...]]:
     return found
 
 
+def pulled(cell: tuple[int, int], centre: np.ndarray, pull: int) -> tuple[int, int]:
+    """`cell` moved `pull` cells toward `centre`, each along the axis of the larger gap."""
+    point = np.array(cell, dtype=float)
+    for _ in range(pull):
+        d = centre - point
+        if abs(d[0]) < 0.5 and abs(d[1]) < 0.5:
+            break
+        axis = 0 if abs(d[0]) >= abs(d[1]) else 1
+        point[axis] += 1 if d[axis] > 0 else -1
+    return (int(point[0]), int(point[1]))
+
+
 def _waypoints(model: Model, order: tuple[int, ...], pull: int) -> list[tuple[int, int]]:
     cells = np.array([model.scenario.nodes[j].cell for j in order], dtype=float)
     centre = cells.mean(axis=0)
-    points = []
-    for cell in cells:
-        point = cell.copy()
-        for _ in range(pull):
-            d = centre - point
-            if abs(d[0]) < 0.5 and abs(d[1]) < 0.5:
-                break
-            axis = 0 if abs(d[0]) >= abs(d[1]) else 1
-            point[axis] += 1 if d[axis] > 0 else -1
-        points.append((int(point[0]), int(point[1])))
-    return points
+    return [pulled((int(c[0]), int(c[1])), centre, pull) for c in cells]
 
 
 def _cycle_length(points: tuple[tuple[int, int], ...]) -> int:
@@ -130,10 +132,19 @@ def tour_seeds(
     deadline: float | None = None,
     bound: LowerBound | None = None,
     width: int = SCHEDULE_WIDTH,
+    node_schedules: bool = False,
 ) -> list[Seed]:
-    """Every tour's plan with its G, best first (as many as the deadline allows)."""
+    """Every tour's plan with its G, best first (as many as the deadline allows). With
+    `node_schedules`, each tour's schedule is the better of the beam's and the node-by-node DP's
+    (`routes.RouteScorer`): where the batteries bind the beam on a fixed route spends them early
+    (paper-5-k4's best tour: 1237 by the beam, 901.67 node by node). Off in auto: at 10 s its plan
+    was the same with it on paper-5-k4, paper-3-e128 and e64, paper-4-tau100 (the DQN's seed won),
+    and the DP's cost (tau^2 x e_max per node and round) is not bounded by the deadline."""
+    from planner.search.routes import RouteScorer  # routes imports this module
+
     weights, _, _ = cost_units(model)
     bound = bound or RowBound(model, weights)
+    scorer = RouteScorer(model, state) if node_schedules else None
     tours = {}
     for pull in PULLS:
         for order in _orders(model):
@@ -151,5 +162,12 @@ def tour_seeds(
             break
         if actions is not None:
             seeds.append(Seed(actions, _sum_aoi_from(model, state, actions), tours[points]))
+        if scorer is not None:
+            scored = scorer.score(moves + [IDLE] * (scorer.t_len - len(moves)))
+            if scored is not None and (actions is None or scored[0] < seeds[-1].sum_aoi - 1e-9):
+                scheduled = scorer.actions(moves + [IDLE] * (scorer.t_len - len(moves)), scored[1])
+                seeds.append(
+                    Seed(scheduled, _sum_aoi_from(model, state, scheduled), tours[points] + ", node DP")
+                )
     seeds.sort(key=lambda s: s.sum_aoi)
     return seeds
