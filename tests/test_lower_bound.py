@@ -102,7 +102,9 @@ def test_scenario_4_tau_20_stopped_search_bounds_below_the_optimum_158_thirds():
     optimum = 158 / 3  # proven by test_solver's test_scenario_4_tau_20_exact_optimum
     beam = solve_beam(model, width=20).sum_aoi
     small = certified_lower_bound(model, state_budget=200, upper_bound=beam)
-    larger = certified_lower_bound(model, state_budget=5_000, upper_bound=beam)
+    # the wide root dual does not depend on the budget: `small` being "search" shows it no higher
+    # than small.value <= larger.value, so the larger run skips it (10-16 s at load 5)
+    larger = certified_lower_bound(model, state_budget=5_000, upper_bound=beam, wide_relaxation=False)
     assert small.method == "search" and larger.method in ("search", "exact")
     assert small.value <= larger.value <= optimum + 1e-9
     assert small.value > 0.9 * optimum  # the dual relaxation alone is within 10% here
