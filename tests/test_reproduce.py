@@ -17,7 +17,9 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    seconds = reproduce(list(FIGURES), out, quick=True, workers=2, progress=False)
+    # one worker: the sweep stores the same results from any number (test_sweep), and each figure's
+    # pool spawns its workers afresh (torch's import, seconds each): 154 s -> 98 s at load 4.5-5
+    seconds = reproduce(list(FIGURES), out, quick=True, workers=1, progress=False)
     return out, seconds
 
 
