@@ -239,7 +239,7 @@ def test_an_interrupted_sweep_resumes_without_running_a_trial_twice(tmp_path, ca
         "scenarios": ["paper-1-y5"],
         "seeds": 4,
         "policies": ["dqn", "distance"],
-        "train": {"steps": 8_000, "grid": {"stop_at_optimum": [False]}},
+        "train": {"steps": 4_000, "grid": {"stop_at_optimum": [False]}},
     }
     path = write_spec(tmp_path, spec)
     out = tmp_path / "out"
