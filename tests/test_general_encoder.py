@@ -24,36 +24,7 @@ from twin.model import IDLE, Model, State
 
 
 class ReferenceEncoder(StateEncoder):
-    """encode_state as it was before the tables (encoding version 2, commit 17a1dd0), with version
-    3's savings of an update (node features 27-29) by summing eq. (6)'s AoIs slot by slot."""
-
-    def _savings(self, aoi, slots_left, to_payable, can_send):
-        model = self.model
-        after = slots_left - 1
-        m = model.num_nodes
-        now, best, when = np.zeros(m), np.zeros(m), np.zeros(m)
-        if after <= 0:
-            return now, best, when
-        for j in range(m):
-            a_max, share = int(model.aoi_max[j]), self.weights[j] / (self.worst_cost * after)
-
-            def saved(k: int) -> int:  # an update in slot n + k: the AoI sums of the slots after it
-                unsent = sum(min(int(aoi[j]) + i, a_max) for i in range(k + 1, after + 1))
-                return unsent - sum(min(i, a_max) for i in range(1, after - k + 1))
-
-            now[j] = saved(0) * share
-            if can_send[j]:
-                earliest = 0
-            elif to_payable[j] < min(after, FAR_CELLS * CELLS_SCALE):
-                earliest = int(to_payable[j])
-            else:
-                continue
-            top, top_k = -1, 0
-            for k in range(earliest, after):
-                if saved(k) > top:
-                    top, top_k = saved(k), k
-            best[j], when[j] = top * share, top_k / SLOTS_SCALE
-        return now, best, when
+    """encode_state as it was before the tables (encoding version 2, commit 17a1dd0)."""
 
     def _reach(
         self, origins: np.ndarray, slots_left: int, battery: np.ndarray, later: bool
@@ -127,7 +98,6 @@ class ReferenceEncoder(StateEncoder):
         nodes[:, 24] = to_payable[0] / CELLS_SCALE
         nodes[:, 25] = detour[0] / SLOTS_SCALE
         nodes[:, 26] = to_payable[0] < FAR_CELLS * CELLS_SCALE  # a later update of it fits in the slack
-        nodes[:, 27:30] = np.stack(self._savings(aoi, slots_left, to_payable[0], can_send), axis=1)
         fx, fy = self.final[0] - ux, self.final[1] - uy
         distance_final = model.distance_to_final[cell]
         uav = np.array(

@@ -36,7 +36,7 @@ from planner.learning.general_numpy import NumpyGeneralNetwork
 from twin.model import IDLE, MOVES, Model, State
 
 # Bump on any change of `encode_state`'s features: a checkpoint of another version is refused.
-ENCODING_VERSION = 3
+ENCODING_VERSION = 2
 FORMAT = "uav-aoi-planner/general-checkpoint"
 SHIPPED_GENERAL = SHIPPED_DIR / "general.pt"
 NUM_MOVES = len(MOVES)
@@ -44,7 +44,7 @@ NUM_MOVES = len(MOVES)
 CELLS_SCALE = 10.0  # offsets and distances, cells
 SLOTS_SCALE = 50.0  # slots and AoI
 SENDS_CAP = 10  # updates a battery can still pay, counted up to this
-NODE_FEATURES = 30
+NODE_FEATURES = 27
 UAV_FEATURES = 10
 MOVE_FEATURES = 8
 PAIR_FEATURES = 9
@@ -115,8 +115,6 @@ class StateEncoder:
         self.cheap_cells = sending[by_quanta]
         self.cheap_quanta = np.take_along_axis(self.quanta[sending].T, by_quanta, axis=1)
         self.cheap_head = np.ascontiguousarray(self.cheap_cells[:, :CHEAP_HEAD])
-        self._delays = np.arange(model.tau + 1)  # `_savings`' delays of an update, in slots
-        self._node_rows = np.arange(model.num_nodes)[:, None]
         self._later = np.arange(1 + NUM_MOVES) == 0  # _reach's rows: this cell, then the next cells
         self._payable_for: bytes | None = None  # the battery `_payable` was made for
         self._payable: tuple[np.ndarray, ...] = ()
@@ -179,33 +177,6 @@ class StateEncoder:
         cheapest = np.where(found, self.cheap_quanta[np.arange(m)[None, :], first], np.inf)
         return np.minimum(to_payable, far), np.minimum(detour, far), cheapest
 
-    def _savings(
-        self, aoi: np.ndarray, slots_left: int, to_payable: np.ndarray, can_send: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """eq. (6)-(7): what one update of each node saves of G over the slots after this one, as a
-        share of those slots' worst cost (sum lambda A_max each): (sent in this slot, sent in its best
-        slot: this one where it can, else one no sooner than the UAV reaches a cell its battery pays
-        from; that slot's delay in SLOTS_SCALE). The weighted value of an update, which the separate
-        weight and AoI features left to the network to multiply; 0 where no update is in reach."""
-        model = self.model
-        after = slots_left - 1  # the slots n + 1 .. tau
-        m = model.num_nodes
-        if after <= 0:
-            return np.zeros(m), np.zeros(m), np.zeros(m)
-        delay = self._delays[:after]  # an update in slot n + k, k = 0 .. after - 1
-        rest = after - delay  # the slots after it
-        # its AoI in the next slot had it not been sent, and then 1, 2, ... after it (eq. 6)
-        unsent = np.minimum(aoi.astype(np.int64)[:, None] + delay[None, :] + 1, model.aoi_max[:, None])
-        run = model.aoi_run_total
-        saved = run[self._node_rows, unsent, rest[None, :]] - run[self._node_rows, 1, rest[None, :]]
-        share = self.weights / (self.worst_cost * after)
-        # the first slot it can be sent in: this one, or when the UAV is at the nearest payable cell
-        earliest = np.where(can_send, 0, np.minimum(to_payable, after)).astype(np.int64)
-        reachable = can_send | (to_payable < min(after, FAR_CELLS * CELLS_SCALE))
-        best_delay = np.where(delay[None, :] >= earliest[:, None], saved, -1).argmax(axis=1)
-        best = saved[np.arange(m), best_delay] * reachable
-        return saved[:, 0] * share, best * share, best_delay * reachable / SLOTS_SCALE
-
     def encode(self, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(nodes (M, NODE_FEATURES), uav (UAV_FEATURES,), moves (5, MOVE_FEATURES),
         pairs (5, M, PAIR_FEATURES)), float32."""
@@ -261,7 +232,6 @@ class StateEncoder:
         nodes[:, 24] = to_payable[0] / CELLS_SCALE
         nodes[:, 25] = detour[0] / SLOTS_SCALE
         nodes[:, 26] = to_payable[0] < FAR_CELLS * CELLS_SCALE  # a later update of it fits in the slack
-        nodes[:, 27:30] = np.stack(self._savings(aoi, slots_left, to_payable[0], can_send), axis=1)
         fx, fy = self.final[0] - ux, self.final[1] - uy
         distance_final = model.distance_to_final[cell]
         uav = np.array(
