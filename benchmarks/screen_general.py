@@ -55,11 +55,10 @@ def main() -> int:
                 optimal += ok
                 misses += [] if ok else [f"{name} {g:.6g} vs {float(row['lower_bound']):.6g}"]
             else:
-                ok = g < min(float(row["distance"]), float(row["random"])) * (1 - TIE)
+                distance, random = float(row["distance"]), float(row["random"])
+                ok = g < min(distance, random) * (1 - TIE)
                 beats += ok
-                misses += (
-                    [] if ok else [f"{name} {g:.6g} vs distance {row['distance']}, random {row['random']}"]
-                )
+                misses += [] if ok else [f"{name} {g:.6g} vs distance {distance:.6g}, random {random:.6g}"]
         print(
             f"{path}: scenarios 1-2 optimal on {optimal} of 7, 3-5 beats distance and random on {beats} of 26"
         )
