@@ -184,7 +184,7 @@ def test_no_vehicle_at_the_endpoint_is_a_clear_error_within_the_timeout():
     assert result.stderr.strip().splitlines()[-1] == (
         f"planner: flight failed: no vehicle heartbeat at udpout:127.0.0.1:{port} within 2.0 s"
     )
-    assert elapsed < 2 + 20  # the 2 s wait plus the interpreter's start-up (8-11 s measured at load 5), not a hang
+    assert elapsed < 2 + 20  # the 2 s wait plus start-up (10.5 s seen at load 5): not a hang
     assert "Traceback" not in result.stderr
 
 
