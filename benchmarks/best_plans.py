@@ -4,6 +4,7 @@ Run: .venv/bin/python benchmarks/best_plans.py [--plan-seconds S] [--only NAME .
      [--lagrange N [--prices P..] [--seed K]] [--retime SOURCE]
      [--polish S] [--restarts S] [--polish-starts N --polish-radii R.. --polish-fractions F..
      --polish-width W --polish-scale M --polish-max-scale M] [--tours K] [--route S [--seed N]]
+     [--waypoints S [--waypoints-from SOURCE]]
 For each instance it runs `auto` (the shipped DQN as a seed, as `planner solve` does) with the
 budget, and with `--exact` the unbudgeted exact search seeded with the best G known, and keeps a plan
 only if its G, replayed in the twin, is below the one stored: the file only improves; each
@@ -15,8 +16,9 @@ The local search is deterministic: a second --polish from the plan it left finds
 --restarts with --polish perturbs the plan (another action at a quarter and half of tau, auto for the
 rest) and polishes each perturbed plan. --tours K offers the best waypoint tour of
 planner/search/routes.py (`tour_search`, its K best pulled tours descended); --route S re-schedules
-the stored plan's route node by node and anneals the route S seconds; with --polish, the local search
-follows either. --lagrange N starts instead from the routes of the dual relaxation
+the stored plan's route node by node and anneals the route S seconds; --waypoints S anneals it as
+waypoints (corners and stays; paper-4-tau90 503.67 -> 499.67); with --polish, the local search
+follows any of them. --lagrange N starts instead from the routes of the dual relaxation
 (planner/search/lagrange.py) at the root dual's prices and N + 2 prices around them, each repaired to
 feasible and polished --polish seconds (paper-4-tau50 214 -> 210.33, tau80 449.67 -> 423.33, then 418
 by --polish 60 --polish-radii 2 4 6 --polish-fractions 0.0625 0.125 --polish-width 800).
@@ -48,7 +50,13 @@ from planner.search.lagrange import (  # noqa: E402
     schedule_on_route,
 )
 from planner.search.local import improve  # noqa: E402
-from planner.search.routes import anneal_route, tour_search  # noqa: E402
+from planner.search.routes import (  # noqa: E402
+    RouteResult,
+    anneal_route,
+    anneal_waypoints,
+    plan_waypoints,
+    tour_search,
+)
 from planner.search.rows import RowBound  # noqa: E402
 from planner.search.seeds import retimed_routes  # noqa: E402
 from planner.search.solver import SolverTimeout, _Search, add_node_bound, solve_exact  # noqa: E402
@@ -252,6 +260,53 @@ def retime(
         polish_seed(plans, name, model, actions, what, seconds, bound, explore, started)
 
 
+def waypoints(
+    plans: dict[str, dict],
+    name: str,
+    model: Model,
+    seconds: float,
+    source: str | None,
+    seed: int,
+    polish_seconds: float,
+    explore: dict,
+) -> None:
+    """`anneal_waypoints` for `seconds` from the stored route of `source` (default `name`), then
+    `polish_seconds` of the local search; offered and saved."""
+    started = time.perf_counter()
+    source = source or name
+    other = Model(load_scenario(source))
+    points = plan_waypoints(other, other.initial_state(), other.complete(list(plans[source]["actions"])))
+    found = anneal_waypoints(model, model.initial_state(), points, seconds=seconds, seed=seed)
+    where = "the stored plan's route" if source == name else f"{source}'s route"
+    method = f"waypoint annealing {seconds:g} s (seed {seed}) from {where}"
+    offer_route(plans, name, model, found, method, started, polish_seconds, explore)
+
+
+def offer_route(
+    plans: dict[str, dict],
+    name: str,
+    model: Model,
+    found: RouteResult,
+    method: str,
+    started: float,
+    polish_seconds: float,
+    explore: dict,
+) -> None:
+    """A route search's plan, after `polish_seconds` of the local search (if any), offered, printed
+    and saved."""
+    actions = found.actions
+    if polish_seconds:
+        actions, _ = polish(model, actions, polish_seconds, **explore)
+        method += f", local search {polish_seconds:g} s"
+    kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
+    print(
+        f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} ({found.evaluations} routes, "
+        f"{found.improvements} better) {'kept' * kept}  load {os.getloadavg()[0]:.1f}",
+        flush=True,
+    )
+    save(plans)
+
+
 def save(plans: dict[str, dict], path: Path = BEST_PLANS) -> None:
     ordered = {name: plans[name] for name in INSTANCES if name in plans}
     path.write_text(json.dumps(ordered, indent=1) + "\n")
@@ -295,6 +350,20 @@ def main() -> None:
         metavar="K",
         help="only the waypoint tours (planner/search/routes.py: tour_search, its K best pulled tours"
         " descended); with --polish, the local search from the best",
+    )
+    parser.add_argument(
+        "--waypoints",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="only the waypoint annealing (planner/search/routes.py: anneal_waypoints) for S seconds from"
+        " the stored plan's route as corners and stays (or --waypoints-from's); with --polish, the local"
+        " search after",
+    )
+    parser.add_argument(
+        "--waypoints-from",
+        metavar="SOURCE",
+        help="start --waypoints from SOURCE's stored plan (another tau of the field; stays fitted to tau)",
     )
     # what the polish explores (the search is deterministic: the same ones again find nothing)
     parser.add_argument("--polish-starts", type=int, help="restart slots per cycle (auto: 8)")
@@ -368,22 +437,24 @@ def main() -> None:
             print(f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} {'kept' * kept}", flush=True)
             save(plans)
             continue
+        if args.waypoints:
+            waypoints(
+                plans,
+                name,
+                model,
+                args.waypoints,
+                args.waypoints_from,
+                args.seed,
+                args.polish,
+                explore_options(args),
+            )
+            continue
         if args.route:
             started = time.perf_counter()
             stored = model.complete(list(plans[name]["actions"]))
             found = anneal_route(model, model.initial_state(), stored, seconds=args.route, seed=args.seed)
             method = f"route search {args.route:g} s (seed {args.seed}) from the stored plan"
-            actions = found.actions
-            if args.polish:
-                actions, _ = polish(model, actions, args.polish, **explore_options(args))
-                method += f", local search {args.polish:g} s"
-            kept = offer(plans, name, model, actions, method, time.perf_counter() - started, False)
-            print(
-                f"{name:<16} {method}: G = {model.sum_aoi(actions):8.2f} ({found.evaluations} routes, "
-                f"{found.improvements} better) {'kept' * kept}  load {os.getloadavg()[0]:.1f}",
-                flush=True,
-            )
-            save(plans)
+            offer_route(plans, name, model, found, method, started, args.polish, explore_options(args))
             continue
         if args.polish and not args.restarts:
             started = time.perf_counter()

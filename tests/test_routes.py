@@ -11,10 +11,13 @@ import pytest
 from planner.search.routes import (
     RouteScorer,
     anneal_route,
+    anneal_waypoints,
     node_schedule,
+    plan_waypoints,
     route_moves,
     schedule_on_route,
     tour_search,
+    waypoint_moves,
 )
 from planner.search.solver import solve_exact
 from planner.search.tours import tour_seeds
@@ -98,3 +101,25 @@ def test_tour_seeds_scheduled_node_by_node_are_no_worse_and_replay():
     # where the batteries bind the beam on a fixed route spends them early (measured: 1237 vs 901.67)
     assert both[0].sum_aoi < beam[0].sum_aoi - 1.0
     assert model.sum_aoi(both[0].actions) == pytest.approx(both[0].sum_aoi)
+
+
+@pytest.mark.parametrize("name", ["paper-4-tau90", "paper-5-k4", "paper-3-e64"])
+def test_a_plans_waypoints_fly_its_route(name):
+    model = Model(load_scenario(name))
+    stored = json.loads(BEST_PLANS.read_text())[name]["actions"]
+    scorer = RouteScorer(model, model.initial_state())
+    points = plan_waypoints(model, model.initial_state(), stored)
+    moves = waypoint_moves(points)
+    moves += [4] * (scorer.t_len - len(moves))  # stays after the arrival
+    assert np.array_equal(scorer.cells(moves), scorer.cells(route_moves(model, stored)[: scorer.t_len]))
+    assert len(points) < model.tau // 2  # corners and stays, not every cell
+
+
+def test_waypoint_annealing_from_another_horizon_gives_a_feasible_plan():
+    model, source = Model(load_scenario("paper-4-tau90")), Model(load_scenario("paper-4-tau80"))
+    stored = json.loads(BEST_PLANS.read_text())["paper-4-tau80"]["actions"]
+    points = plan_waypoints(source, source.initial_state(), stored)
+    found = anneal_waypoints(model, model.initial_state(), points, seconds=60, evaluations=15, seed=2)
+    assert found.evaluations == 15
+    assert len(found.actions) == model.tau
+    assert model.sum_aoi(found.actions) == pytest.approx(found.sum_aoi)  # replayed, each action checked
