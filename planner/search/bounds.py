@@ -421,17 +421,20 @@ class _RelaxedProblem:
         spare = np.asarray(root.battery, dtype=np.float64)
         return at_root - float(mu @ spare) + float(self.uncapped_excess(np.asarray(root.aoi)[None, :])[0])
 
-    def route_quanta(self, mu: np.ndarray, tables: list[np.ndarray], root: State) -> np.ndarray:
-        """Per node, the quanta spent on the route the tables of `solve(mu, root.slot, keep=True)`
-        choose from `root` (each slot the move and update of least price + next value)."""
+    def route(
+        self, mu: np.ndarray, tables: list[np.ndarray], root: State
+    ) -> tuple[list[tuple[int, int, int]], bool]:
+        """The route the tables of `solve(mu, root.slot, keep=True)` choose from `root`: per slot
+        (cell, move index v, update w) of least price + next value, up to arrival at L_f; and
+        whether it arrived before tau (then nobody is updated for the rest)."""
         model = self.model
         quanta = model.transmit_quanta
         cell = model.cell_index(root.cell)
         age = int((np.minimum(np.asarray(root.aoi), self.caps) - 1) @ self.strides)
-        spent = np.zeros(len(self.caps))
+        steps: list[tuple[int, int, int]] = []
         for slot in range(root.slot, model.tau + 1):
-            if slot >= 2 and cell == model.final_index:  # arrived: no more updates
-                break
+            if slot >= 2 and cell == model.final_index:
+                return steps, True
             after = tables[slot + 1 - root.slot] if slot < model.tau else None
             choice, least = None, math.inf
             for v in np.flatnonzero(model.move_feasible[slot, cell]):
@@ -446,13 +449,21 @@ class _RelaxedProblem:
                         f = float(after[nxt, to])
                     f += mu[w - 1] * quanta[cell, w - 1] if w else 0.0
                     if f < least:
-                        choice, least = (nxt, to, w), f
-            if choice is None:
+                        choice, least = (nxt, to, int(v), w), f
+            if choice is None:  # no move left (cannot happen: move_feasible keeps L_f reachable)
                 break
-            nxt, age, w = choice
+            nxt, age, v, w = choice
+            steps.append((cell, v, w))
+            cell = nxt
+        return steps, False
+
+    def route_quanta(self, mu: np.ndarray, tables: list[np.ndarray], root: State) -> np.ndarray:
+        """Per node, the quanta spent on the route the tables choose from `root` (`route`)."""
+        quanta = self.model.transmit_quanta
+        spent = np.zeros(len(self.caps))
+        for cell, _, w in self.route(mu, tables, root)[0]:
             if w:
                 spent[w - 1] += quanta[cell, w - 1]
-            cell = nxt
         return spent
 
     def index(self, cell: np.ndarray, aoi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

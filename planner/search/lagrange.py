@@ -58,37 +58,14 @@ def relaxed_problem(model: Model, table_entries: int = ROUTE_TABLE_ENTRIES) -> _
 
 def relaxed_plan(model: Model, relaxed: _RelaxedProblem, mu: np.ndarray, root: State) -> list[int]:
     """The relaxed DP's cheapest actions from `root` at prices `mu`: each slot the move and update of
-    least price + next value (as `_RelaxedProblem.route_quanta`), padded with (I, 0) after arrival.
+    least price + next value (`_RelaxedProblem.route`), padded with (I, 0) after arrival.
     Batteries are not checked: the plan may overspend them."""
     tables = relaxed.solve(mu, root.slot, None, keep=True)
-    quanta = model.transmit_quanta
     m = model.num_nodes
-    cell = model.cell_index(root.cell)
-    age = int((np.minimum(np.asarray(root.aoi), relaxed.caps) - 1) @ relaxed.strides)
-    actions: list[int] = []
-    for slot in range(root.slot, model.tau + 1):
-        if slot >= 2 and cell == model.final_index:  # arrived: (I, 0) to the end
-            actions += [IDLE * (m + 1)] * (model.tau - slot + 1)
-            break
-        after = tables[slot + 1 - root.slot] if slot < model.tau else None
-        choice, least = None, math.inf
-        for v in np.flatnonzero(model.move_feasible[slot, cell]):
-            nxt = int(model.next_cell[cell, v])
-            for w in range(m + 1):
-                if w and not relaxed.allowed[cell, w - 1]:
-                    continue
-                to = int(relaxed.next_index[w][age])
-                if after is None:
-                    f = 0.0 if nxt == model.final_index else math.inf
-                else:
-                    f = float(after[nxt, to])
-                f += mu[w - 1] * quanta[cell, w - 1] if w else 0.0
-                if f < least:
-                    choice, least = (nxt, to, int(v) * (m + 1) + w), f
-        if choice is None:  # no move left (cannot happen: move_feasible keeps L_f reachable)
-            break
-        cell, age, action = choice
-        actions.append(action)
+    steps, arrived = relaxed.route(mu, tables, root)
+    actions = [v * (m + 1) + w for _, v, w in steps]
+    if arrived:  # (I, 0) to the end
+        actions += [IDLE * (m + 1)] * (model.tau - root.slot + 1 - len(actions))
     return actions
 
 
