@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 from planner.cli.commands import auto_policy  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
-from planner.search.bounds import LowerBound, cost_units  # noqa: E402
+from planner.search.bounds import RELAXED_TABLE_ENTRIES, LowerBound, cost_units  # noqa: E402
 from planner.search.lagrange import (  # noqa: E402
     ROUTE_TABLE_ENTRIES,
     dual_prices,
@@ -318,6 +318,13 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", default=None)
     parser.add_argument("--exact", action="store_true", help="also the unbudgeted exact search")
     parser.add_argument("--exact-seconds", type=float, default=300.0)
+    parser.add_argument(
+        "--exact-entries",
+        type=int,
+        default=RELAXED_TABLE_ENTRIES,
+        help="--exact: one slot's table of the dual bound that prunes (700,000 proves paper-4-tau50 "
+        "and tau60 from their stored plans; default the searches' own)",
+    )
     parser.add_argument("--node-beam", type=int, default=0, help="also the per-node beam of this width")
     parser.add_argument(
         "--restarts",
@@ -510,9 +517,20 @@ def main() -> None:
             started = time.perf_counter()
             try:
                 exact = solve_exact(
-                    model, upper_bound=plans[name]["sum_aoi"], time_limit_s=args.exact_seconds
+                    model,
+                    upper_bound=plans[name]["sum_aoi"],
+                    time_limit_s=args.exact_seconds,
+                    table_entries=args.exact_entries,
                 )
-                kept = offer(plans, name, model, exact.actions, "exact", time.perf_counter() - started, True)
+                method = (
+                    "exact"
+                    if args.exact_entries == RELAXED_TABLE_ENTRIES
+                    else (
+                        f"exact (dual tables of {args.exact_entries:,} entries), "
+                        f"pruned by {plans[name]['sum_aoi']:.2f}"
+                    )
+                )
+                kept = offer(plans, name, model, exact.actions, method, time.perf_counter() - started, True)
                 print(
                     f"{name:<16} exact G = {exact.sum_aoi:8.2f} in {exact.seconds:5.1f} s "
                     f"({exact.states_expanded:,} states)  {'kept' * kept}  load {os.getloadavg()[0]:.1f}"

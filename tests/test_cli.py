@@ -206,7 +206,45 @@ def test_solve_beam_json_gives_a_certified_bound_and_gap_and_optimal_only_where_
     assert result["lower_bound_method"] == "exact"
 
 
-@pytest.mark.parametrize("option", ["--bound-states", "--bound-entries"])
+def test_exact_pruned_by_a_given_g_proves_it_or_finds_better_and_tables_can_be_wider(capsys):
+    """paper-2's optimum 82: pruned by 82 the exact search proves it (with wider tables too), pruned
+    by 84 it finds 82, and below 82 no schedule exists: one line, exit 2."""
+    for bound, entries in [("82", "150000"), ("84", "150000"), ("82", "400000")]:
+        code, out, _ = run(
+            capsys,
+            "solve",
+            "paper-2",
+            "--method",
+            "exact",
+            "--upper-bound",
+            bound,
+            "--search-entries",
+            entries,
+            "--json",
+        )
+        result = json.loads(out)
+        assert code == 0 and (result["sum_aoi"], result["optimal"]) == (82, True)
+    code, out, err = run(capsys, "solve", "paper-2", "--method", "exact", "--upper-bound", "81.5")
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert err.startswith("planner: error: --upper-bound 81.5: no schedule has G <= 81.5")
+
+
+@pytest.mark.parametrize(
+    "argv, says",
+    [
+        (["--upper-bound", "90"], "are for --method exact"),
+        (["--search-entries", "300000"], "are for --method exact"),
+        (["--method", "beam", "--search-entries", "300000"], "--search-entries is for --method exact"),
+        (["--method", "exact", "--upper-bound", "-1"], "--upper-bound must be a G >= 0, got -1"),
+        (["--method", "exact", "--upper-bound", "inf"], "--upper-bound must be a G >= 0, got inf"),
+    ],
+)
+def test_exact_only_options_elsewhere_or_absurd_are_one_line_and_exit_2(capsys, argv, says):
+    code, out, err = run(capsys, "solve", "paper-2", *argv)
+    assert code == 2 and out == "" and err.count("\n") == 1 and says in err
+
+
+@pytest.mark.parametrize("option", ["--bound-states", "--bound-entries", "--search-entries"])
 def test_solve_bound_budgets_must_be_positive_numbers(option):
     result = subprocess.run(
         [sys.executable, "-m", "planner.cli", "solve", "paper-2", option, "0"],

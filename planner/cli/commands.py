@@ -87,9 +87,16 @@ def cmd_simulate(args) -> int:
 
 def cmd_solve(args) -> int:
     from planner.policies.simulate import actions_as_pairs
+    from planner.search.bounds import RELAXED_TABLE_ENTRIES as SEARCH_ENTRIES
     from planner.search.lower_bound import certify
     from planner.search.solver import solve
 
+    if args.upper_bound is not None and not (0 <= args.upper_bound < float("inf")):
+        raise UsageError(f"--upper-bound must be a G >= 0, got {args.upper_bound:g}")
+    if args.method == "auto" and (args.upper_bound is not None or args.search_entries != SEARCH_ENTRIES):
+        raise UsageError("--upper-bound and --search-entries are for --method exact (or beam: --upper-bound)")
+    if args.method == "beam" and args.search_entries != SEARCH_ENTRIES:
+        raise UsageError("--search-entries is for --method exact")
     model = Model(load_scenario(args.scenario))
     started = time.perf_counter()
     auto = None
@@ -97,7 +104,13 @@ def cmd_solve(args) -> int:
         auto = plan_auto(model, args.plan_seconds, _stderr_log)
         solution = auto.solution
     else:
-        solution = solve(model, method=args.method, time_limit_s=args.time_limit)
+        options = {"upper_bound": args.upper_bound}
+        if args.method == "exact":
+            options["table_entries"] = args.search_entries
+        try:
+            solution = solve(model, method=args.method, time_limit_s=args.time_limit, **options)
+        except ValueError as exc:  # only an --upper-bound below every schedule's G gets here
+            raise UsageError(f"--upper-bound {args.upper_bound:g}: {exc}") from None
     seconds = time.perf_counter() - started
     # a certified lower bound on G for every method: the plan is optimal only where they meet
     cert = certify(

@@ -19,6 +19,7 @@ from planner.cli.commands import (
 )
 from planner.experiments.reproduce import FIGURES as REPRODUCE_FIGURES
 from planner.learning.train_args import add_train_arguments
+from planner.search.bounds import RELAXED_TABLE_ENTRIES as SEARCH_ENTRIES
 from planner.search.lower_bound import DEFAULT_STATE_BUDGET as LOWER_BOUND_STATES
 from planner.search.lower_bound import WIDE_TABLE_ENTRIES as LOWER_BOUND_ENTRIES
 
@@ -177,6 +178,23 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SECONDS",
         help="give up the exact search after this long (default: no limit)",
+    )
+    p.add_argument(
+        "--upper-bound",
+        type=float,
+        default=None,
+        metavar="G",
+        help="exact: prune by this G, one a known plan achieves (a stored best plan's), instead of "
+        "the beam search's: it proves that G optimal or finds a better schedule",
+    )
+    p.add_argument(
+        "--search-entries",
+        type=_positive_int,
+        default=SEARCH_ENTRIES,
+        metavar="N",
+        help="exact: entries of one slot's table of the dual bound that prunes the search: more "
+        "raise its AoI cap, fewer states, tables of tau x 3 x N x 4 bytes (default "
+        f"{SEARCH_ENTRIES:,}; 700,000 proves paper-4-tau50 and tau60 with --upper-bound)",
     )
     p.add_argument(
         "--bound-states",

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.search.bounds import FLOAT_RTOL, LowerBound, _check, _Expired, cost_units
+from planner.search.bounds import FLOAT_RTOL, RELAXED_TABLE_ENTRIES, LowerBound, _check, _Expired, cost_units
 from planner.search.lower_bound_nodes import NODE_TABLES_KEPT, NodeBound
 from twin.model import IDLE, MOVES, Model, State
 
@@ -275,13 +275,15 @@ def _two_beams(
     best: float,
     deadline: float | None,
     refine: bool,
+    table_entries: int = RELAXED_TABLE_ENTRIES,
 ) -> tuple[list[int] | None, float, bool, int]:
     """Beam searches ranked by the rank bound alone, then (unless that one never dropped a state)
-    with the dual bound too, pruned by the first's G: neither ranking wins on every instance."""
+    with the dual bound too (tables of `table_entries` a slot), pruned by the first's G: neither
+    ranking wins on every instance."""
     actions, best, complete, expanded = _Search(model, state, bound, width, best, deadline).run()
     if complete:
         return actions, best, True, expanded
-    bound.add_dual(state, deadline, refine)
+    bound.add_dual(state, deadline, refine, table_entries=table_entries)
     better, best, _, more = _Search(model, state, bound, width, best, deadline).run()
     return (actions if better is None else better), best, False, expanded + more
 
@@ -346,6 +348,7 @@ def solve_exact(
     beam_width: int = DEFAULT_BEAM_WIDTH,
     state_budget: int | None = None,
     bound: LowerBound | None = None,
+    table_entries: int = RELAXED_TABLE_ENTRIES,
 ) -> Solution:
     """The optimal schedule from `state` (default s(1)) by dynamic programming with dominance and
     bound pruning. Raises SolverTimeout past `time_limit_s`, when one slot would need more than
@@ -354,10 +357,14 @@ def solve_exact(
     achievable (default: the beam searches' of `beam_width`). `bound`: a `LowerBound` from `state`
     whose dual tables are built already (with `upper_bound`: `auto` hands in its own, so the exact
     search spends its budget on states, not on tables: paper-4-tau30 proves 96 from 96.33 in 5,499
-    states, and the tables took nearly all of its 31 s at load 6)."""
+    states, and the tables took nearly all of its 31 s at load 6). `table_entries`: one slot's
+    table of the dual bound that prunes (a larger AoI cap: a tighter bound, fewer states, tau x 3
+    tables x 4 bytes each; EXACT_SEARCH_ENTRIES proves paper-4-tau50 and tau60)."""
 
     def search(state: State, deadline: float | None) -> tuple[list[int], bool, int]:
-        actions, expanded = _exact(model, state, upper_bound, beam_width, deadline, state_budget, bound)
+        actions, expanded = _exact(
+            model, state, upper_bound, beam_width, deadline, state_budget, bound, table_entries
+        )
         return actions, True, expanded
 
     return _solve(model, state, "exact", time_limit_s, search)
@@ -393,6 +400,7 @@ def _exact(
     deadline: float | None,
     state_budget: int | None = None,
     given_bound: LowerBound | None = None,
+    table_entries: int = RELAXED_TABLE_ENTRIES,
 ) -> tuple[list[int], int]:
     """(optimal actions, states expanded) of `solve_exact`."""
     weights, unit, integral = cost_units(model)
@@ -400,13 +408,13 @@ def _exact(
     incumbent, expanded = None, 0
     if upper_bound is None:
         incumbent, best, complete, expanded = _two_beams(
-            model, state, bound, beam_width, math.inf, deadline, refine=True
+            model, state, bound, beam_width, math.inf, deadline, refine=True, table_entries=table_entries
         )
         if complete:  # the width never bound: that search was exhaustive
             return incumbent, expanded
     else:
         if bound is not given_bound:
-            bound.add_dual(state, deadline, refine=True)
+            bound.add_dual(state, deadline, refine=True, table_entries=table_entries)
         best = _upper_units(upper_bound, unit, integral)
     if bound is not given_bound:
         add_node_bound(model, state, bound, deadline)
