@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from planner.policies.base import run_episode
 from planner.policies.baselines import DistancePolicy, RandomWalkPolicy
 from planner.search.bounds import LowerBound, cost_units
-from planner.search.solver import SolverTimeout, solve, solve_beam, solve_exact
+from planner.search.solver import EXACT_SEARCH_ENTRIES, SolverTimeout, solve, solve_beam, solve_exact
 from twin.model import Model, State, theorem1_bounds
 from twin.scenario import load_scenario, scenario_from_dict
 
@@ -108,6 +108,16 @@ def test_scenario_4_tau_20_exact_optimum():
     solution = solve_exact(model, time_limit_s=120)
     assert solution.optimal
     assert solution.sum_aoi == pytest.approx(158 / 3, abs=1e-12)
+
+
+def test_wider_dual_tables_prune_to_the_optimum_from_the_optimum_itself():
+    """The search's tables at EXACT_SEARCH_ENTRIES (AoI cap 18, not 11) are a bound like the narrow
+    ones: pruned by the optimum itself (any state of the optimal schedule bounded above its cost
+    would be cut), the search still ends at paper-4-tau10's 62 / 3."""
+    model = Model(load_scenario("paper-4-tau10"))
+    solution = solve_exact(model, upper_bound=62 / 3, table_entries=EXACT_SEARCH_ENTRIES)
+    assert solution.optimal and solution.sum_aoi == pytest.approx(62 / 3, abs=1e-12)
+    assert model.sum_aoi(solution.actions) == pytest.approx(62 / 3, abs=1e-12)
 
 
 def test_beam_search_is_exact_when_the_width_never_binds():

@@ -22,6 +22,7 @@ from planner.learning.train_args import add_train_arguments
 from planner.search.bounds import RELAXED_TABLE_ENTRIES as SEARCH_ENTRIES
 from planner.search.lower_bound import DEFAULT_STATE_BUDGET as LOWER_BOUND_STATES
 from planner.search.lower_bound import WIDE_TABLE_ENTRIES as LOWER_BOUND_ENTRIES
+from planner.search.solver import EXACT_SEARCH_ENTRIES
 
 
 def _add_wind_argument(p) -> None:
@@ -194,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="exact: entries of one slot's table of the dual bound that prunes the search: more "
         "raise its AoI cap, fewer states, tables of tau x 3 x N x 4 bytes (default "
-        f"{SEARCH_ENTRIES:,}; 700,000 proves paper-4-tau50 and tau60 with --upper-bound)",
+        f"{SEARCH_ENTRIES:,}; {EXACT_SEARCH_ENTRIES:,} proves paper-4-tau50 and tau60 with --upper-bound)",
     )
     p.add_argument(
         "--bound-states",
