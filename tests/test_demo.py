@@ -95,6 +95,50 @@ def test_pretraining_stops_once_the_greedy_policy_plays_the_demonstration():
     assert learner.pretrain(lambda: False) == config.demo_pretrain_steps  # never follows: the cap
 
 
+def test_pretraining_asks_at_the_first_step_where_every_demonstrated_action_is_greedy():
+    from planner.learning.dqn import greedy_episode, masked_argmin
+
+    model, actions = paper_2_plan()
+    config = replace(DQNConfig(), demo="x")
+    learner = Learner(model, config, seed=0, device=torch.device("cpu"))
+    learner.demo = demonstration(model, actions, config, learner.device)
+    checks = []
+
+    def follows() -> bool:
+        checks.append(greedy_episode(learner.online, model)[0])
+        return checks[-1] <= 82.0
+
+    taken = learner.pretrain(follows, 5_000, check_steps=5_000, learning_rate=3e-2, check_on_agreement=True)
+    # never at a periodic check (5000): only where the greedy actions agreed, and it then plays the plan
+    assert 0 < taken < 5_000 and checks[-1] == 82.0
+    with torch.no_grad():
+        greedy = masked_argmin(learner.online(learner.demo.obs), learner.demo.mask)
+    assert torch.equal(greedy, learner.demo.actions)
+    assert learner.optimizer.param_groups[0]["lr"] == config.learning_rate  # back to the TD learner's
+
+
+def test_the_demonstrations_exact_rows_skip_the_bootstrap_with_the_same_loss():
+    from planner.learning.dqn import td_target
+
+    model, actions = paper_2_plan()
+    config = replace(DQNConfig(), demo="x")
+    learner = Learner(model, config, seed=0, device=torch.device("cpu"))
+    exact = demonstration(model, actions, config, learner.device)
+    assert exact.exact and not demonstration(model, actions, replace(config, demo_n_step=2)).exact
+    learner.demo = exact
+    d = exact
+    bootstrapped = td_target(
+        learner.online, learner.target, d.costs, d.next_obs, d.next_mask, d.dones, d.discounts
+    )
+    assert torch.equal(bootstrapped, d.costs)  # done rows: the target is the row's own cost
+    q_all = learner.online(d.obs)
+    q = q_all.gather(1, d.actions[:, None]).squeeze(1)
+    expected = torch.nn.functional.smooth_l1_loss(q, bootstrapped) + large_margin_loss(
+        q_all, d.actions, d.mask, config.demo_margin
+    )
+    assert float(learner.demo_loss().detach()) == pytest.approx(float(expected.detach()), rel=1e-6)
+
+
 def test_demo_plan_reads_pairs_integers_and_plans_by_scenario_name(tmp_path):
     model, actions = paper_2_plan()
     pairs, ints, by_name = (tmp_path / f"{n}.json" for n in ("pairs", "ints", "by_name"))

@@ -46,8 +46,10 @@ def test_init_general_starts_from_the_general_models_plan_and_records_it(tmp_pat
     assert init["init"] == f"general:{path}" and init["model"] == str(path)
     assert init["general_sum_aoi"] == general_g
     assert 0 < init["pretrain_steps"] < INIT_PRETRAIN_STEPS  # it stopped once the network played the plan
+    assert init["seconds"] == pytest.approx(init["general_seconds"] + init["pretrain_seconds"])
     first = metrics_rows(out)[0]
     assert int(first["env_steps"]) == 0 and float(first["sum_aoi"]) <= general_g  # before any env step
+    assert float(first["sum_aoi"]) == init["distilled_sum_aoi"]  # the last check's G is the step-0 G
     assert result.sum_aoi <= general_g and result.env_steps >= 128
 
 

@@ -381,6 +381,7 @@ class Demonstration:
     dones: torch.Tensor
     discounts: torch.Tensor
     mask: torch.Tensor  # A(s): the feasible actions the margin is taken over
+    exact: bool  # every row sums to the plan's end (demo_n_step 0): its TD target is its own cost
 
 
 def demonstration(
@@ -428,6 +429,7 @@ def demonstration(
         dones=tensors["dones"].float(),
         discounts=tensors["discounts"].float(),
         mask=tensors["mask"].bool(),
+        exact=all(rows["dones"]),
     )
 
 
@@ -510,45 +512,73 @@ class Learner:
         loss = self.loss(self.memory.sample(c.batch_size, self.generator))
         if self.demo is not None:
             loss = loss + self.demo_loss()
-        params = list(self.online.parameters())
-        grads = torch.autograd.grad(loss, params)
-        if c.max_grad_norm > 0:
-            clip_grads_(grads, c.max_grad_norm)
-        for param, grad in zip(params, grads):
-            param.grad = grad
-        fused_adam_step(self.optimizer)
+        self._gradient_step(loss)
         self.gradient_steps += 1
         if self.gradient_steps % c.target_update_interval == 0:
             self._update_target()
         return loss.detach()
 
-    def pretrain(self, follows: Callable[[], bool] | None = None, steps: int | None = None) -> int:
+    def _gradient_step(self, loss: torch.Tensor) -> None:
+        """zero_grad, backward, clip_grad_norm_ and Adam's step in fewer torch calls."""
+        params = list(self.online.parameters())
+        grads = torch.autograd.grad(loss, params)
+        if self.config.max_grad_norm > 0:
+            clip_grads_(grads, self.config.max_grad_norm)
+        for param, grad in zip(params, grads):
+            param.grad = grad
+        fused_adam_step(self.optimizer)
+
+    def pretrain(
+        self,
+        follows: Callable[[], bool] | None = None,
+        steps: int | None = None,
+        *,
+        check_steps: int = PRETRAIN_CHECK_STEPS,
+        learning_rate: float | None = None,
+        check_on_agreement: bool = False,
+    ) -> int:
         """DQfD's pre-training: up to `steps` (default `demo_pretrain_steps`) gradient steps on the
-        demonstration's losses, stopping early once `follows()` (checked every PRETRAIN_CHECK_STEPS)
-        says the greedy policy plays the demonstration. Returns the steps taken."""
+        demonstration's losses, stopping early once `follows()` (checked every `check_steps`) says
+        the greedy policy plays the demonstration. `check_on_agreement` asks `follows()` too at any
+        step where the greedy action of every demonstrated state is the demonstrated one (read off
+        the loss's own forward pass: the network then plays the plan, up to float ties). Adam runs
+        at `learning_rate` (default the config's) and goes back to the config's after. Returns the
+        steps taken."""
         steps = self.config.demo_pretrain_steps if steps is None else steps
-        for step in range(steps):
-            if follows is not None and step % PRETRAIN_CHECK_STEPS == 0 and step > 0 and follows():
-                return step
-            loss = self.demo_loss()
-            self.optimizer.zero_grad()
-            loss.backward()
-            if self.config.max_grad_norm > 0:
-                nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
-            self.optimizer.step()
-            self._update_target()
-        return steps
+        group = self.optimizer.param_groups[0]
+        group["lr"] = self.config.learning_rate if learning_rate is None else learning_rate
+        try:
+            for step in range(steps):
+                loss, q_all = self._demo_losses()
+                due = step % check_steps == 0 and step > 0
+                if check_on_agreement and not due:
+                    due = bool(torch.equal(masked_argmin(q_all.detach(), self.demo.mask), self.demo.actions))
+                if follows is not None and due and follows():
+                    return step
+                self._gradient_step(loss)
+                self._update_target()
+            return steps
+        finally:
+            group["lr"] = self.config.learning_rate
 
     def demo_loss(self) -> torch.Tensor:
         """DQfD's terms on the whole demonstration: its n-step TD loss plus demo_weight x J_E."""
+        return self._demo_losses()[0]
+
+    def _demo_losses(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(demo_loss, Q of every action at the demonstration's states)."""
         c, d = self.config, self.demo
-        td = td_target(
-            self.online, self.target, d.costs, d.next_obs, d.next_mask, d.dones, d.discounts, c.double_dqn
-        )
+        assert d is not None
+        if d.exact:  # every row sums to the plan's end: the target is its cost-to-go, no bootstrap
+            td = d.costs
+        else:
+            td = td_target(
+                self.online, self.target, d.costs, d.next_obs, d.next_mask, d.dones, d.discounts, c.double_dqn
+            )
         q_all = self.online(d.obs)
         q = q_all.gather(1, d.actions[:, None]).squeeze(1)
         td_loss = nn.functional.smooth_l1_loss(q, td) if c.huber else nn.functional.mse_loss(q, td)
-        return td_loss + c.demo_weight * large_margin_loss(q_all, d.actions, d.mask, c.demo_margin)
+        return td_loss + c.demo_weight * large_margin_loss(q_all, d.actions, d.mask, c.demo_margin), q_all
 
     def _update_target(self) -> None:
         """Polyak averaging: target <- target + target_tau (online - target); 1 copies."""

@@ -64,6 +64,13 @@ LOWER_BOUND_STATES = 20_000
 # `--init general`: gradient steps of distillation at most (as the demo preset's pre-training),
 # stopping once the per-field network plays the general model's plan.
 INIT_PRETRAIN_STEPS = 16_000
+# The distillation's Adam step size: its losses are over a fixed set of at most tau states, all of
+# them in every step, so a larger step than the TD learner's 3e-3 is stable and needs 3-5x fewer
+# steps to play the plan (paper-4-tau100: 420-560 against 2100-3430, seeds 0-2).
+INIT_PRETRAIN_LEARNING_RATE = 3e-2
+# Greedy episodes (milliseconds: a small MLP over tau slots) between checks that it plays the plan
+# or better; one is also played at any step where every demonstrated action is the greedy one.
+INIT_PRETRAIN_CHECK_STEPS = 50
 
 
 @dataclass(frozen=True)
@@ -160,10 +167,10 @@ class InitPlan:
 def general_init_plan(model: Model, spec: str) -> InitPlan:
     """The general model's (`spec`: "general" or "general:PATH") greedy plan on `model`'s field; a
     one-line CheckpointError where the model is missing or of another encoding version."""
+    started = time.perf_counter()  # the import too: a run from scratch never pays it
     from planner.learning.general import make_general_policy
     from planner.policies.base import run_episode
 
-    started = time.perf_counter()
     policy = make_general_policy(spec)
     sum_aoi, actions = run_episode(model, policy)
     return InitPlan(spec, policy.metadata["path"], list(actions), sum_aoi, time.perf_counter() - started)
@@ -215,6 +222,7 @@ class _Run:
         self.lower_bound = certified_bound(model, bound, relaxations) if certify else None
         self.learner = Learner(model, config, seed)
         self.demo_sum_aoi: float | None = None
+        self.checked_sum_aoi = math.nan  # the greedy G of plays()' last check
         # --init general: set by distil(), read back by restore()
         self.init: dict | None = None
         if config.demo:
@@ -307,6 +315,7 @@ class _Run:
         if plan_sum_aoi is None:
             return False
         sum_aoi, _ = greedy_episode(self.learner.online, self.model)
+        self.checked_sum_aoi = sum_aoi
         return sum_aoi <= plan_sum_aoi or same_g(sum_aoi, plan_sum_aoi)
 
     def distil(self, plan: InitPlan) -> None:
@@ -316,14 +325,25 @@ class _Run:
         started = time.perf_counter()
         learner = self.learner
         learner.demo = demonstration(self.model, plan.actions, self.config, learner.device)
-        steps = learner.pretrain(lambda: self.plays(plan.sum_aoi), INIT_PRETRAIN_STEPS)
+        steps = learner.pretrain(
+            lambda: self.plays(plan.sum_aoi),
+            INIT_PRETRAIN_STEPS,
+            check_steps=INIT_PRETRAIN_CHECK_STEPS,
+            learning_rate=INIT_PRETRAIN_LEARNING_RATE,
+            check_on_agreement=True,
+        )
         learner.demo = None
+        seconds = time.perf_counter() - started
         self.init = {
             "init": plan.spec,
             "model": plan.model_path,
             "general_sum_aoi": plan.sum_aoi,
             "pretrain_steps": steps,
-            "seconds": plan.seconds + time.perf_counter() - started,
+            "pretrain_learning_rate": INIT_PRETRAIN_LEARNING_RATE,
+            "distilled_sum_aoi": self.checked_sum_aoi if steps < INIT_PRETRAIN_STEPS else None,
+            "general_seconds": plan.seconds,  # loading the general model and playing its plan
+            "pretrain_seconds": seconds,
+            "seconds": plan.seconds + seconds,
         }
 
     def at_optimum(self) -> bool:
@@ -510,8 +530,11 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
             metrics.writerow(METRICS_FIELDS)
         started = time.perf_counter() - run.train_seconds
         if run.env_steps == 0 and run.init is not None:
-            # the distilled policy is a candidate, and the start of the steps-to-G curve
-            _write_metrics(metrics, run, epsilon_at(config, 0), run.evaluate())
+            # the distilled policy is a candidate, and the start of the steps-to-G curve (its
+            # wall_s: this evaluation's; the distillation's own seconds are in the metadata's init)
+            sum_aoi = run.evaluate()
+            run.train_seconds = time.perf_counter() - started
+            _write_metrics(metrics, run, epsilon_at(config, 0), sum_aoi)
             metrics_file.flush()
         elif run.env_steps == 0 and learner.demo is not None:
             # the pre-trained policy is a candidate: the first TD updates on its own episodes can
