@@ -8,7 +8,12 @@ steps (fewer where the preset's own total is smaller; it stops at a proven optim
 the general model's plan, then the same default training) of as many steps as the from-scratch run
 took to reach the target: if it has not reached it by then, it is not faster. Steps to the target
 (env steps; the init run's step-0 evaluation is the distilled network before any environment step)
-and seconds (the training loop's; for init plus the distillation and the general model's rollout).
+and seconds: for the scratch run, the training loop's wall clock up to the evaluation that first
+reached the target (metrics.csv's wall_s); for the init run, the same plus everything the init run
+spends that the scratch run does not (the metadata's init.seconds: importing the general model's
+module, loading it, playing its greedy plan on the field, building the demonstration and the
+distillation with its greedy checks; and at step 0 the evaluation itself). Neither counts what
+both pay before the loop (torch's import, the twin, the networks, the best-known bound).
 Fields: paper-2, paper-4-tau100 and the first two held-out generator seeds (0, 1, ...) with tau <= 60
 and at least 2 nodes (never seen in training, chosen by that rule, not by result). The best known G
 (solver, 5 s) is computed once per field. Rows go to benchmarks/results/bench_init_general.csv; the
@@ -46,6 +51,9 @@ FIELDS = (
     "scratch_seconds",
     "init_steps",
     "init_seconds",
+    "init_pretrain_steps",
+    "init_general_seconds",
+    "init_pretrain_seconds",
     "general_sum_aoi",
     "distilled_sum_aoi",
     "init_final_sum_aoi",
@@ -141,6 +149,9 @@ def main() -> int:
                     "scratch_seconds": round(scratch_seconds, 3),
                     "init_steps": init_steps,
                     "init_seconds": round(init_seconds + init["seconds"], 3),
+                    "init_pretrain_steps": init["pretrain_steps"],
+                    "init_general_seconds": round(init["general_seconds"], 3),
+                    "init_pretrain_seconds": round(init["pretrain_seconds"], 3),
                     "general_sum_aoi": init["general_sum_aoi"],
                     "distilled_sum_aoi": points[0][2],
                     "init_final_sum_aoi": fine.sum_aoi,
@@ -153,7 +164,9 @@ def main() -> int:
                 print(
                     f"{scenario.name:16} seed {seed}  target G {target:9.6g} (best known {bound[0]:.6g})  "
                     f"scratch {scratch_steps:>7} steps {scratch_seconds:6.1f} s  "
-                    f"init {init_steps:>7} steps {row['init_seconds']:6.1f} s  "
+                    f"init {init_steps:>7} steps {row['init_seconds']:6.2f} s "
+                    f"(distillation {init['pretrain_steps']} steps {init['pretrain_seconds']:.2f} s, "
+                    f"general model {init['general_seconds']:.2f} s)  "
                     f"(general {init['general_sum_aoi']:.6g}, "
                     f"distilled {points[0][2]:.6g}, init's final {fine.sum_aoi:.6g})",
                     flush=True,
@@ -171,7 +184,7 @@ def report(rows: list[dict]) -> None:
     speed_seconds = seconds[0] / seconds[1] if seconds[1] > 0 else math.inf
     print(
         f"{rows[0]['field']}: median steps to the target, scratch {steps[0]} vs init {steps[1]} "
-        f"({speed_steps:.2f}x); seconds {seconds[0]:.1f} vs {seconds[1]:.1f} ({speed_seconds:.2f}x); "
+        f"({speed_steps:.2f}x); seconds {seconds[0]:.2f} vs {seconds[1]:.2f} ({speed_seconds:.2f}x); "
         "target 5x",
         flush=True,
     )

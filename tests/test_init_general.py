@@ -5,10 +5,12 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 from test_cli import run
 
+from planner.learning.dqn import greedy_episode
 from planner.learning.general import ENCODING_VERSION, GeneralNetwork, GeneralPolicy, save_general
 from planner.learning.train import INIT_PRETRAIN_STEPS, train
 from planner.policies.base import run_episode
@@ -24,6 +26,19 @@ def general_model(tmp_path):
     return network, save_general(tmp_path / "general.pt", network, {"training_steps": 0})
 
 
+def train_init(out, path, **kwargs):
+    """A short paper-2 run from the general checkpoint at `path` (no certificate: fast)."""
+    return train(
+        "paper-2",
+        out_dir=out,
+        progress=False,
+        certify=False,
+        init=f"general:{path}",
+        bound=(82.0, True),
+        **kwargs,
+    )
+
+
 def metrics_rows(out):
     with open(out / "metrics.csv") as f:
         return list(csv.DictReader(f))
@@ -33,15 +48,7 @@ def test_init_general_starts_from_the_general_models_plan_and_records_it(tmp_pat
     network, path = general_model
     general_g, _ = run_episode(Model(PRESETS["paper-2"]), GeneralPolicy(network, {}))
     out = tmp_path / "run"
-    result = train(
-        "paper-2",
-        steps=128,
-        out_dir=out,
-        progress=False,
-        certify=False,
-        init=f"general:{path}",
-        bound=(82.0, True),
-    )
+    result = train_init(out, path, steps=128)
     init = json.loads((out / "dqn.json").read_text())["init"]
     assert init["init"] == f"general:{path}" and init["model"] == str(path)
     assert init["general_sum_aoi"] == general_g
@@ -56,10 +63,9 @@ def test_init_general_starts_from_the_general_models_plan_and_records_it(tmp_pat
 def test_a_resumed_init_run_keeps_its_init_and_does_not_distil_again(tmp_path, general_model):
     _, path = general_model
     out = tmp_path / "run"
-    kwargs = dict(out_dir=out, progress=False, certify=False, init=f"general:{path}", bound=(82.0, True))
-    train("paper-2", steps=64, **kwargs)
+    train_init(out, path, steps=64)
     first = json.loads((out / "resume.json").read_text())["init"]
-    result = train("paper-2", steps=192, resume=True, **kwargs)
+    result = train_init(out, path, steps=192, resume=True)
     assert json.loads((out / "resume.json").read_text())["init"] == first
     assert result.env_steps >= 192
     assert [int(r["env_steps"]) for r in metrics_rows(out)].count(0) == 1  # one distilled start only
@@ -86,3 +92,48 @@ def test_cli_init_general_mistakes_are_one_line_and_exit_2(capsys, tmp_path, gen
         assert not (tmp_path / "r").exists()  # refused before anything was trained or written
     code, _, err = run(capsys, "train", "--general", "--init", "general", "--out", str(tmp_path / "r"))
     assert code == 2 and "drop --general" in err and len(err.strip().splitlines()) == 1
+
+
+def test_episodes_give_the_cheapest_ended_episode_below_the_demonstration():
+    from planner.learning.train import _Episodes
+
+    episodes = _Episodes(3)
+    assert episodes.step(np.array([1, 2, 3]), np.array([-5.0, -1.0, -2.0]), np.zeros(3, bool), 10.0) is None
+    ended = np.array([True, True, False])
+    # env 0 ends at 9 (below 10), env 1 at 3 (cheaper): env 1's actions; env 2 goes on
+    assert episodes.step(np.array([4, 5, 6]), np.array([-4.0, -2.0, -1.0]), ended, 10.0) == [2, 5]
+    assert episodes.actions == [[], [], [3, 6]] and episodes.costs.tolist() == [0.0, 0.0, 3.0]
+    # G of 10 (the demonstration's own), 11 and 3 + 7: none below it
+    assert episodes.step(np.array([7, 8, 9]), np.array([-10.0, -11.0, -7.0]), np.ones(3, bool), 10.0) is None
+
+
+def test_a_better_training_episode_replaces_the_demonstration_and_resume_keeps_it(tmp_path, general_model):
+    from test_cli import PAPER_2_OPTIMUM
+
+    from planner.learning.train import _Run
+    from planner.policies.simulate import parse_actions
+
+    _, path = general_model
+    model = Model(PRESETS["paper-2"])
+    out = tmp_path / "run"
+    train_init(out, path, steps=64)
+    init = json.loads((out / "resume.json").read_text())["init"]
+    general_g = init["general_sum_aoi"]
+    assert (
+        init["demonstrations"][0][:2] == [0, general_g] and model.sum_aoi(init["demo_actions"]) == general_g
+    )
+    config = json.loads((out / "resume.json").read_text())["config"]
+    from planner.learning.dqn import DQNConfig
+
+    run = _Run(model, DQNConfig.from_json(config), "default", 0, out, (82.0, True), certify=False)
+    run.restore()
+    assert run.learner.demo is not None  # the demonstration is back after a resume
+    assert torch.equal(
+        run.learner.demo.actions, torch.tensor(init["demo_actions"][: len(run.learner.demo.actions)])
+    )
+    optimum = parse_actions(model, PAPER_2_OPTIMUM)
+    assert general_g > 82.0, "the untrained general model's plan is not the optimum"
+    assert not run.imitate(init["demo_actions"])  # not better than itself
+    assert run.imitate(optimum) and run.init["demonstrations"][-1][1] == 82.0
+    assert run.init["demo_actions"] == model.complete(optimum)
+    assert greedy_episode(run.learner.online, model)[0] == 82.0  # distilled: the network plays it

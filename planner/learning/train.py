@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from planner.learning.checkpoint import (
@@ -71,6 +72,9 @@ INIT_PRETRAIN_LEARNING_RATE = 3e-2
 # Greedy episodes (milliseconds: a small MLP over tau slots) between checks that it plays the plan
 # or better; one is also played at any step where every demonstrated action is the greedy one.
 INIT_PRETRAIN_CHECK_STEPS = 50
+# Distillation steps at most when a training episode's better plan replaces the demonstration
+# (self-imitation): the network already plays a plan a few actions away from it.
+INIT_IMITATE_STEPS = 2_000
 
 
 @dataclass(frozen=True)
@@ -180,10 +184,12 @@ def same_g(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=SAME_G_RTOL, abs_tol=SAME_G_RTOL)
 
 
-def epsilon_at(config: DQNConfig, env_steps: int) -> float:
-    """Exploration probability: 1 before learning starts, then a linear decay to epsilon_end."""
+def epsilon_at(config: DQNConfig, env_steps: int, random_start: bool = True) -> float:
+    """Exploration probability: 1 before learning starts (without `random_start`: the network is
+    not random, `--init general`'s distilled one, so epsilon_start), then a linear decay to
+    epsilon_end."""
     if env_steps < config.learning_starts:
-        return 1.0
+        return 1.0 if random_start else config.epsilon_start
     duration = config.exploration_fraction * config.total_steps
     if duration <= 0:
         return config.epsilon_end
@@ -292,6 +298,10 @@ class _Run:
         self.train_seconds = float(metadata["train_seconds"])
         self.seconds_to_bound = metadata["seconds_to_bound"]
         self.init = metadata.get("init")
+        if self.init is not None and "demo_actions" in self.init:
+            self.learner.demo = demonstration(
+                self.model, self.init["demo_actions"], self.config, self.learner.device
+            )
 
     def evaluate(self) -> float:
         """The greedy G now; keeps the best weights."""
@@ -320,19 +330,13 @@ class _Run:
 
     def distil(self, plan: InitPlan) -> None:
         """`--init general`: pre-train the network on the general model's plan as a demonstration
-        (its exact cost-to-go and the margin toward its actions) until the greedy network plays it,
-        then drop it: training goes on as from scratch, from that network."""
+        (its exact cost-to-go and the margin toward its actions) until the greedy network plays it.
+        The demonstration stays in every gradient step (DQfD), and a training episode that beats it
+        replaces it (`imitate`): dropped, the TD updates on the first off-plan transitions leave
+        the plan within 25-125 gradient steps (generated seed 5: G 307 -> 910-945) and the run
+        starts over as from scratch."""
         started = time.perf_counter()
-        learner = self.learner
-        learner.demo = demonstration(self.model, plan.actions, self.config, learner.device)
-        steps = learner.pretrain(
-            lambda: self.plays(plan.sum_aoi),
-            INIT_PRETRAIN_STEPS,
-            check_steps=INIT_PRETRAIN_CHECK_STEPS,
-            learning_rate=INIT_PRETRAIN_LEARNING_RATE,
-            check_on_agreement=True,
-        )
-        learner.demo = None
+        steps = self._pretrain_on(plan.actions, plan.sum_aoi, INIT_PRETRAIN_STEPS)
         seconds = time.perf_counter() - started
         self.init = {
             "init": plan.spec,
@@ -344,7 +348,37 @@ class _Run:
             "general_seconds": plan.seconds,  # loading the general model and playing its plan
             "pretrain_seconds": seconds,
             "seconds": plan.seconds + seconds,
+            # the demonstration now, and each one it has been: [env steps, its G, distillation steps]
+            "demo_actions": list(plan.actions),
+            "demonstrations": [[0, plan.sum_aoi, steps]],
         }
+
+    def _pretrain_on(self, actions: list[int], sum_aoi: float, steps: int) -> int:
+        """Make `actions` the demonstration and distil it until the greedy network plays it."""
+        learner = self.learner
+        learner.demo = demonstration(self.model, actions, self.config, learner.device)
+        return learner.pretrain(
+            lambda: self.plays(sum_aoi),
+            steps,
+            check_steps=INIT_PRETRAIN_CHECK_STEPS,
+            learning_rate=INIT_PRETRAIN_LEARNING_RATE,
+            check_on_agreement=True,
+        )
+
+    def imitate(self, actions: list[int]) -> bool:
+        """Self-imitation (Oh et al. 2018) on `--init general`'s demonstration: a training
+        episode's plan that beats the demonstration (G in the scalar twin) replaces it and is
+        distilled; False where it does not beat it."""
+        assert self.init is not None
+        actions = self.model.complete(actions)
+        sum_aoi = self.model.sum_aoi(actions)
+        current = self.init["demonstrations"][-1][1]
+        if sum_aoi >= current or same_g(sum_aoi, current):
+            return False
+        steps = self._pretrain_on(actions, sum_aoi, INIT_IMITATE_STEPS)
+        self.init["demo_actions"] = list(actions)
+        self.init["demonstrations"].append([self.env_steps, sum_aoi, steps])
+        return True
 
     def at_optimum(self) -> bool:
         return self.config.stop_at_optimum and self.bound_optimal and same_g(self.best_sum_aoi, self.bound)
@@ -534,16 +568,26 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
             # wall_s: this evaluation's; the distillation's own seconds are in the metadata's init)
             sum_aoi = run.evaluate()
             run.train_seconds = time.perf_counter() - started
-            _write_metrics(metrics, run, epsilon_at(config, 0), sum_aoi)
+            _write_metrics(metrics, run, epsilon_at(config, 0, random_start=False), sum_aoi)
             metrics_file.flush()
         elif run.env_steps == 0 and learner.demo is not None:
             # the pre-trained policy is a candidate: the first TD updates on its own episodes can
             # leave the plan before the first evaluation (paper-4-tau40: 149.67, then 431.67)
             run.evaluate()
+        episodes = _Episodes(config.num_envs) if run.init is not None and learner.demo is not None else None
         while run.env_steps < config.total_steps and not run.at_optimum() and not interrupt.is_set():
-            epsilon = epsilon_at(config, run.env_steps)
+            epsilon = epsilon_at(config, run.env_steps, random_start=run.init is None)
             actions, explored = learner.act(obs, mask, epsilon)
-            next_obs_np, reward_np, terminated_np, next_mask_np = env.step(actions.cpu().numpy())
+            actions_np = actions.cpu().numpy()
+            next_obs_np, reward_np, terminated_np, next_mask_np = env.step(actions_np)
+            if episodes is not None:
+                better = episodes.step(
+                    actions_np, reward_np, terminated_np, run.init["demonstrations"][-1][1]
+                )
+                if better is not None and run.imitate(better):
+                    run.train_seconds = time.perf_counter() - started
+                    _write_metrics(metrics, run, epsilon, run.evaluate())
+                    metrics_file.flush()
             # copies: the env reuses its buffers, the n-step window keeps steps
             next_obs = torch.from_numpy(next_obs_np).to(device, copy=True)
             next_mask = torch.from_numpy(next_mask_np).to(device, copy=True)
@@ -586,6 +630,30 @@ def _loop(run: _Run, progress: bool, interrupt: threading.Event, recorder=None) 
                 run.save()
         run.train_seconds = time.perf_counter() - started
     bar.close()
+
+
+class _Episodes:
+    """The actions and G (the sum of slot costs, tail included) of each batched env's episode."""
+
+    def __init__(self, num_envs: int):
+        self.actions: list[list[int]] = [[] for _ in range(num_envs)]
+        self.costs = np.zeros(num_envs)
+
+    def step(
+        self, actions: np.ndarray, reward: np.ndarray, terminated: np.ndarray, below: float
+    ) -> list | None:
+        """Record one batched step; the actions of the cheapest episode that ended in it with a G
+        below `below` (1e-9 relative), if any."""
+        self.costs -= reward
+        best = None
+        for env, action in enumerate(actions.tolist()):
+            self.actions[env].append(action)
+        for env in np.flatnonzero(terminated).tolist():
+            cost = float(self.costs[env])
+            if cost < below * (1 - SAME_G_RTOL) and (best is None or cost < best[0]):
+                best = (cost, self.actions[env])
+            self.actions[env], self.costs[env] = [], 0.0
+        return None if best is None else best[1]
 
 
 def _write_metrics(metrics, run: _Run, epsilon: float, sum_aoi: float) -> None:
