@@ -5,7 +5,8 @@ Run: .venv/bin/python benchmarks/bench_init_general.py [--budget N] [--eval-inte
 Per field and seed: a from-scratch run of the default preset with at most --budget environment
 steps (fewer where the preset's own total is smaller; it stops at a proven optimum), greedy G every
 --eval-interval steps; its final G is the target. Then a run from `--init general` (distillation of
-the general model's plan, then the same default training) of as many steps as the from-scratch run
+the general model's plan, then the default training with that plan as a demonstration, replaced by
+any training episode that beats it) of as many steps as the from-scratch run
 took to reach the target: if it has not reached it by then, it is not faster. Steps to the target
 (env steps; the init run's step-0 evaluation is the distilled network before any environment step)
 and seconds: for the scratch run, the training loop's wall clock up to the evaluation that first

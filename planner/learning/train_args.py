@@ -124,7 +124,8 @@ def add_train_arguments(parser) -> None:
         help="start from the general planner (the shipped model, or a checkpoint of `planner train "
         "--general`): before the first step the per-field network is pre-trained on the general "
         "model's greedy plan on this field (its cost-to-go and a margin toward its actions) until it "
-        "plays it, then trains as usual; the run's metadata records the init",
+        "plays it, then trains as usual with that plan as a demonstration (DQfD), replaced by any "
+        "training episode that beats it; the run's metadata records the init and each demonstration",
     )
     parser.add_argument(
         "--steps",
