@@ -14,12 +14,24 @@ the policy's (the numpy forward, the fast encoder) and, in the same run, twice, 
 and the reference encoder's (tests/test_general_encoder.py) they replaced.
 Rows go to benchmarks/results/bench_general.csv. Times are wall clock on a shared machine:
 `uptime` is printed first.
+
+`--beam W [W ...]`: the network-guided beam of each width too (`planner/learning/general_beam.py`),
+its G in column general_beamW and its planning time in beamW_seconds (the column general stays the
+greedy rollout's), with per width: the mean and median gap, the scenarios it improves and worsens
+against the greedy rollout, its worst five, the presets' targets and its planning time (mean, p99),
+then its planning time on five 8-node 20 x 20 fields at tau = 150 (the generator's worst case).
+`--reference CSV [CSV ...]`: the best known, lower bound, distance and random of earlier runs of this
+bench (the least best known and the greatest lower bound over the files), instead of recomputing
+them (auto at 10 s: half an hour per 200 scenarios); gaps are then to the least of those and
+benchmarks/results/best_plans.json.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
+import json
 import os
 import statistics
 import sys
@@ -37,8 +49,10 @@ from test_general_encoder import ReferenceEncoder  # noqa: E402
 from planner.learning.general import (  # noqa: E402
     SHIPPED_GENERAL,
     GeneralPolicy,
+    StateEncoder,
     greedy_general_action,
 )
+from planner.learning.general_beam import general_beam  # noqa: E402
 from planner.policies.base import run_episode  # noqa: E402
 from planner.policies.baselines import DistancePolicy, RandomWalkPolicy  # noqa: E402
 from planner.policies.evaluate import evaluate  # noqa: E402
@@ -62,6 +76,40 @@ FIELDS = (
     "distance",
     "random",
 )
+
+
+REFERENCE_FIELDS = ("best_known", "lower_bound", "distance", "random")
+TIE = 1e-9  # relative: a G within this of another is equal to it
+BEST_PLANS = ROOT / "benchmarks" / "results" / "best_plans.json"
+
+
+def read_references(paths: list[str]) -> dict[str, dict]:
+    """Per scenario: the least best known and the greatest lower bound over the CSVs, the first
+    file's distance and random."""
+    merged: dict[str, dict] = {}
+    for path in paths:
+        for row in csv.DictReader(open(path)):
+            values = {k: float(row[k]) for k in REFERENCE_FIELDS}
+            if row["scenario"] in merged:
+                known = merged[row["scenario"]]
+                known["best_known"] = min(known["best_known"], values["best_known"])
+                known["lower_bound"] = max(known["lower_bound"], values["lower_bound"])
+            else:
+                merged[row["scenario"]] = values
+    return merged
+
+
+def measure_beams(model: Model, policy: GeneralPolicy, widths: list[int]) -> dict:
+    """The beam's G and planning seconds at each width (the encoder's tables built once, as a
+    policy holds them)."""
+    encoder = StateEncoder(model)
+    row: dict = {}
+    for width in widths:
+        started = time.perf_counter()
+        plan = general_beam(policy._forward, model, width, encoder=encoder)
+        row[f"beam{width}_seconds"] = time.perf_counter() - started
+        row[f"general_beam{width}"] = plan.sum_aoi
+    return row
 
 
 def measure(model: Model, policy: GeneralPolicy, plan_seconds: float, rank_bound_only: bool = False) -> dict:
@@ -143,8 +191,21 @@ def main() -> int:
         help="the lower bound from the rank relaxation alone: instant and weak (the dual tables took "
         "over 8 minutes on a 7-node held-out scenario at load 10)",
     )
+    parser.add_argument(
+        "--beam", type=int, nargs="+", default=[], metavar="W", help="the general beam at these widths too"
+    )
+    parser.add_argument(
+        "--reference",
+        nargs="+",
+        default=[],
+        metavar="CSV",
+        help="best known, lower bound, distance and random from these earlier CSVs of this bench",
+    )
     parser.add_argument("--csv", default=str(ROOT / "benchmarks" / "results" / "bench_general.csv"))
     args = parser.parse_args()
+    if any(w < 1 for w in args.beam):
+        parser.error("--beam widths must be at least 1")
+    references = read_references(args.reference)
     torch.set_num_threads(1)
     print(f"uptime: {os.popen('uptime').read().strip()}", flush=True)
     policy = GeneralPolicy.from_checkpoint(args.model)
@@ -158,15 +219,28 @@ def main() -> int:
         ]
         if not args.no_presets:
             instances += [("preset", s) for s in PRESETS.values()]
+        if references:
+            instances = [(k, s) for k, s in instances if s.name in references]
         rows = []
+        beam_fields = [f for w in args.beam for f in (f"general_beam{w}", f"beam{w}_seconds")]
         with open(out, "w", newline="") as f:
-            writer = csv.DictWriter(f, FIELDS)
+            writer = csv.DictWriter(f, FIELDS + tuple(beam_fields))
             writer.writeheader()
             for kind, scenario in instances:
-                row = {
-                    "set": kind,
-                    **measure(Model(scenario), policy, args.plan_seconds, args.rank_bound_only),
-                }
+                model = Model(scenario)
+                if references:
+                    s = model.scenario
+                    measured = {
+                        "scenario": s.name,
+                        "grid": s.grid_size,
+                        "nodes": s.num_nodes,
+                        "tau": s.tau,
+                        "general": run_episode(model, policy)[0],
+                        **references[s.name],
+                    }
+                else:
+                    measured = measure(model, policy, args.plan_seconds, args.rank_bound_only)
+                row = {"set": kind, **measured, **measure_beams(model, policy, args.beam)}
                 rows.append(row)
                 writer.writerow(row)
                 f.flush()
@@ -175,10 +249,17 @@ def main() -> int:
                     f"{kind:8} {row['scenario']:16} G={row['grid']:2} M={row['nodes']} tau={row['tau']:3}  "
                     f"general {row['general']:9.6g}  best {row['best_known']:9.6g}  "
                     f"lower {row['lower_bound']:9.6g}  distance {row['distance']:9.6g}  "
-                    f"random {row['random']:9.6g}  gap {100 * gap:5.1f}%",
+                    f"random {row['random']:9.6g}  gap {100 * gap:5.1f}%"
+                    + "".join(
+                        f"  beam{w} {row[f'general_beam{w}']:9.6g} ({row[f'beam{w}_seconds']:.2f} s)"
+                        for w in args.beam
+                    ),
                     flush=True,
                 )
         report(rows)
+        report_beams(rows, args.beam)
+    if args.beam:
+        worst_case_plan_seconds(policy, args.beam)
     baselines = (
         ("torch forward", TorchForwardPolicy(policy.network, policy.metadata)),
         ("numpy forward, reference encoder", ReferenceEncoderPolicy(policy.network, policy.metadata)),
@@ -194,6 +275,69 @@ def main() -> int:
         )
     print(f"uptime: {os.popen('uptime').read().strip()}")
     return 0
+
+
+def reference_of(row: dict, plans: dict) -> float:
+    """The best known G of a row's scenario: its (least) best known or the stored best plan's."""
+    return min(float(row["best_known"]), plans.get(row["scenario"], {}).get("sum_aoi", float("inf")))
+
+
+def report_beams(rows: list[dict], widths: list[int]) -> None:
+    """Per width: gaps, against the greedy rollout, the presets' targets, planning time."""
+    plans = json.loads(BEST_PLANS.read_text())
+    for kind in ("held-out", "preset"):
+        chosen = [r for r in rows if r["set"] == kind]
+        if not chosen:
+            continue
+        for column in ["general"] + [f"general_beam{w}" for w in widths]:
+            gaps = [100 * (float(r[column]) / reference_of(r, plans) - 1) for r in chosen]
+            line = (
+                f"{kind} ({len(chosen)}) {column:15}: mean gap {np.mean(gaps):6.2f}%, "
+                f"median {np.median(gaps):6.2f}%"
+            )
+            if column != "general":
+                width = column.removeprefix("general_beam")
+                better = sum(r[column] < r["general"] * (1 - TIE) for r in chosen)
+                worse = sum(r[column] > r["general"] * (1 + TIE) for r in chosen)
+                worst = sorted(zip(gaps, (r["scenario"] for r in chosen)), reverse=True)[:5]
+                seconds = [float(r[f"beam{width}_seconds"]) for r in chosen]
+                line += (
+                    f"; better than greedy on {better}, worse on {worse}; plan s mean "
+                    f"{np.mean(seconds):.3f}, p99 {np.percentile(seconds, 99):.3f}, max {max(seconds):.3f}; "
+                    "worst " + ", ".join(f"{name} {gap:.1f}%" for gap, name in worst)
+                )
+            print(line)
+            if kind == "preset":
+                one_two = [r for r in chosen if r["scenario"].startswith(("paper-1", "paper-2"))]
+                optimal = sum(float(r[column]) <= reference_of(r, plans) * (1 + TIE) for r in one_two)
+                three_to_five = [
+                    r for r in chosen if r["scenario"].startswith(("paper-3", "paper-4", "paper-5"))
+                ]
+                beats = [r for r in three_to_five if float(r[column]) < min(r["distance"], r["random"])]
+                misses = sorted({r["scenario"] for r in three_to_five} - {r["scenario"] for r in beats})
+                print(
+                    f"   gap 0 on {optimal} of {len(one_two)} of scenarios 1-2 (target 5 of 7); beats "
+                    f"distance and random on {len(beats)} of {len(three_to_five)} of scenarios 3-5 "
+                    f"(misses: {misses})"
+                )
+
+
+def worst_case_plan_seconds(policy: GeneralPolicy, widths: list[int], fields: int = 5) -> None:
+    """The beam's planning time on 8-node 20 x 20 generated fields with tau = 150."""
+    settings = GeneratorSettings(grid_min=20, nodes_min=8, tau_max=150)
+    models = [
+        Model(dataclasses.replace(generate_scenario(seed, settings), tau=150)) for seed in range(fields)
+    ]
+    for width in widths:
+        seconds = []
+        for model in models:
+            started = time.perf_counter()
+            general_beam(policy._forward, model, width, encoder=StateEncoder(model))
+            seconds.append(time.perf_counter() - started)
+        print(
+            f"beam {width}: plan seconds on {fields} 8-node 20 x 20 fields at tau 150: mean "
+            f"{np.mean(seconds):.3f}, max {max(seconds):.3f} (uptime: {os.popen('uptime').read().strip()})"
+        )
 
 
 def report(rows: list[dict]) -> None:

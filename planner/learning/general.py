@@ -377,11 +377,18 @@ def fast_general_action(forward: NumpyGeneralNetwork, encoder: StateEncoder, sta
     return int(np.where(encoder.model.action_mask(state), scores, np.inf).argmin())
 
 
-def general_episode(network: GeneralNetwork, model: Model) -> tuple[float, list[int]]:
-    """One greedy episode in the twin: (G, its tau actions)."""
-    encoder = StateEncoder(model)
-    forward = NumpyGeneralNetwork(network)  # the weights as they are now
-    state = model.initial_state()
+def general_episode(
+    network: GeneralNetwork | NumpyGeneralNetwork,
+    model: Model,
+    *,
+    state: State | None = None,
+    encoder: StateEncoder | None = None,
+) -> tuple[float, list[int]]:
+    """One greedy episode in the twin from `state` (default s(1)): (G over its slots, its actions)."""
+    encoder = encoder if encoder is not None and encoder.model is model else StateEncoder(model)
+    # the weights as they are now
+    forward = network if isinstance(network, NumpyGeneralNetwork) else NumpyGeneralNetwork(network)
+    state = state or model.initial_state()
     states, actions = [state], []
     while not model.done(state):
         action = (
@@ -392,7 +399,7 @@ def general_episode(network: GeneralNetwork, model: Model) -> tuple[float, list[
         state, _ = model.step(state, action)
         states.append(state)
         actions.append(action)
-    return model.sum_aoi_of_states(states), actions
+    return model.sum_aoi_of_states(states[:-1]), actions
 
 
 class GeneralPolicy:

@@ -106,13 +106,14 @@ class _Attention:
         self.out = _Linear(attention.out_proj)
 
     def __call__(self, h: np.ndarray) -> np.ndarray:
-        m, w = h.shape
-        qkv = (self.standardise(h) @ self.in_t + self.in_bias).reshape(m, 3, self.heads, w // self.heads)
-        q, k, v = qkv.transpose(1, 2, 0, 3)  # each (heads, M, d)
-        logits = q @ k.transpose(0, 2, 1)  # (heads, M, M)
+        """h: (B, M, w), B states of M nodes each."""
+        b, m, w = h.shape
+        qkv = (self.standardise(h) @ self.in_t + self.in_bias).reshape(b, m, 3, self.heads, w // self.heads)
+        q, k, v = qkv.transpose(2, 0, 3, 1, 4)  # each (B, heads, M, d)
+        logits = q @ k.transpose(0, 1, 3, 2)  # (B, heads, M, M)
         weights = np.exp(logits - logits.max(axis=-1, keepdims=True))
         weights /= np.add.reduce(weights, axis=-1, keepdims=True)
-        return self.out((weights @ v).transpose(1, 0, 2).reshape(m, w))
+        return self.out((weights @ v).transpose(0, 2, 1, 3).reshape(b, m, w))
 
 
 class _FeedForward:
@@ -162,26 +163,37 @@ class NumpyGeneralNetwork:
         return _versions(network) == self.versions
 
     def __call__(self, nodes: np.ndarray, uav: np.ndarray, moves: np.ndarray, pairs: np.ndarray):
-        """Scores of one state from `StateEncoder.encode`'s arrays (no batch axis)."""
-        m = nodes.shape[0]
-        h = _run(self.node_in, np.concatenate([nodes, np.broadcast_to(uav, (m, uav.shape[0]))], axis=1))
+        """Scores of one state from `StateEncoder.encode`'s arrays (no batch axis): (5, M + 1)."""
+        return self.batch(nodes[None], uav[None], moves[None], pairs[None])[0]
+
+    def batch(self, nodes: np.ndarray, uav: np.ndarray, moves: np.ndarray, pairs: np.ndarray):
+        """Scores of B states of one scenario (the same M, no padding), `encode`'s arrays stacked
+        on a first axis: (B, 5, M + 1). One pass for a whole beam's slot."""
+        b, m, _ = nodes.shape
+        h = _run(
+            self.node_in,
+            np.concatenate([nodes, np.broadcast_to(uav[:, None, :], (b, m, uav.shape[1]))], axis=2),
+        )
         for attention, feed in self.layers:
             h = h + attention(h)
             h = h + feed(h)
-        ctx = _run(self.context, np.concatenate([h.mean(axis=0), h.max(axis=0), _run(self.uav_in, uav)]))
-        move = _run(self.move_in, moves)  # (5, w)
-        hidden = (
-            self.pair_node(h)[None, :, :]
-            + (self.pair_context(ctx)[None, :] + self.pair_move(move))[:, None, :]
-            + self.pair_features(pairs)
-        )  # (5, M, w)
-        active = _relu(hidden)  # pair_out's ReLU, and what the (move, nobody) head pools
-        node_scores = self.pair_out_linear(active)[..., 0]  # (5, M)
-        # one unpadded state: every node is valid, so the pools over the valid nodes are over all
-        pair_mean = np.add.reduce(active, axis=1) * (1.0 / m)
-        pair_peak = active.max(axis=1) if m else np.zeros_like(move)  # torch: 0 with no valid node
-        none_in = np.concatenate(
-            [np.broadcast_to(ctx, (move.shape[0], ctx.shape[0])), move, pair_mean, pair_peak], axis=1
+        ctx = _run(
+            self.context, np.concatenate([h.mean(axis=1), h.max(axis=1), _run(self.uav_in, uav)], axis=1)
         )
-        none_scores = _run(self.none_head, none_in)  # (5, 1)
-        return np.concatenate([none_scores, node_scores], axis=1)
+        move = _run(self.move_in, moves)  # (B, 5, w)
+        hidden = (
+            self.pair_node(h)[:, None, :, :]
+            + (self.pair_context(ctx)[:, None, :] + self.pair_move(move))[:, :, None, :]
+            + self.pair_features(pairs)
+        )  # (B, 5, M, w)
+        active = _relu(hidden)  # pair_out's ReLU, and what the (move, nobody) head pools
+        node_scores = self.pair_out_linear(active)[..., 0]  # (B, 5, M)
+        # unpadded states: every node is valid, so the pools over the valid nodes are over all
+        pair_mean = np.add.reduce(active, axis=2) * (1.0 / m)
+        pair_peak = active.max(axis=2) if m else np.zeros_like(move)  # torch: 0 with no valid node
+        none_in = np.concatenate(
+            [np.broadcast_to(ctx[:, None, :], (b, move.shape[1], ctx.shape[1])), move, pair_mean, pair_peak],
+            axis=2,
+        )
+        none_scores = _run(self.none_head, none_in)  # (B, 5, 1)
+        return np.concatenate([none_scores, node_scores], axis=2)
