@@ -15,11 +15,11 @@ and the reference encoder's (tests/test_general_encoder.py) they replaced.
 Rows go to benchmarks/results/bench_general.csv. Times are wall clock on a shared machine:
 `uptime` is printed first.
 
-`--beam W [W ...]`: the network-guided beam of each width too (`planner/learning/general_beam.py`),
-its G in column general_beamW and its planning time in beamW_seconds (the column general stays the
-greedy rollout's), with per width: the mean and median gap, the scenarios it improves and worsens
-against the greedy rollout, its worst five, the presets' targets and its planning time (mean, p99),
-then its planning time on five 8-node 20 x 20 fields at tau = 150 (the generator's worst case).
+`--beam W [W ...]`: the general beam of each width too (`planner/learning/general_beam.py`): its G
+in column general_beamW, its planning time in beamW_seconds, which beam found it in beamW_from (the
+column general stays the greedy rollout's); per width: the mean and median gap, the scenarios it
+improves and worsens against the greedy rollout, its worst five, the presets' targets and its
+planning time (mean, p99), then its planning time on five 8-node 20 x 20 fields at tau = 150.
 `--reference CSV [CSV ...]`: the best known, lower bound, distance and random of earlier runs of this
 bench (the least best known and the greatest lower bound over the files), instead of recomputing
 them (auto at 10 s: half an hour per 200 scenarios); gaps are then to the least of those and
@@ -109,6 +109,7 @@ def measure_beams(model: Model, policy: GeneralPolicy, widths: list[int]) -> dic
         plan = general_beam(policy._forward, model, width, encoder=encoder)
         row[f"beam{width}_seconds"] = time.perf_counter() - started
         row[f"general_beam{width}"] = plan.sum_aoi
+        row[f"beam{width}_from"] = plan.source
     return row
 
 
@@ -222,7 +223,9 @@ def main() -> int:
         if references:
             instances = [(k, s) for k, s in instances if s.name in references]
         rows = []
-        beam_fields = [f for w in args.beam for f in (f"general_beam{w}", f"beam{w}_seconds")]
+        beam_fields = [
+            f for w in args.beam for f in (f"general_beam{w}", f"beam{w}_seconds", f"beam{w}_from")
+        ]
         with open(out, "w", newline="") as f:
             writer = csv.DictWriter(f, FIELDS + tuple(beam_fields))
             writer.writeheader()
@@ -301,8 +304,13 @@ def report_beams(rows: list[dict], widths: list[int]) -> None:
                 worse = sum(r[column] > r["general"] * (1 + TIE) for r in chosen)
                 worst = sorted(zip(gaps, (r["scenario"] for r in chosen)), reverse=True)[:5]
                 seconds = [float(r[f"beam{width}_seconds"]) for r in chosen]
+                sources = {
+                    k: [r[f"beam{width}_from"] for r in chosen].count(k) for k in ("probability", "bound")
+                }
                 line += (
-                    f"; better than greedy on {better}, worse on {worse}; plan s mean "
+                    f"; better than greedy on {better} (found by the probability beam on "
+                    f"{sources['probability']}, the bound beam on {sources['bound']}), worse on {worse}; "
+                    "plan s mean "
                     f"{np.mean(seconds):.3f}, p99 {np.percentile(seconds, 99):.3f}, max {max(seconds):.3f}; "
                     "worst " + ", ".join(f"{name} {gap:.1f}%" for gap, name in worst)
                 )

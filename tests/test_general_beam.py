@@ -1,13 +1,20 @@
 """The general beam: width 1 is the greedy rollout, a wider beam never plays worse than it, and
 every schedule it returns is feasible and scored by the twin."""
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_cli import run
+from test_general_numpy import random_states
 
 from planner.learning.general import GeneralPolicy, StateEncoder, general_episode
-from planner.learning.general_beam import general_beam
+from planner.learning.general_beam import general_beam, ranked_beam
 from planner.learning.general_numpy import NumpyGeneralNetwork
+from planner.policies.base import run_episode
 from twin.generator import GeneratorSettings, generate_scenario
 from twin.model import Model
 
@@ -20,13 +27,14 @@ def small_model(seed: int) -> Model:
     return Model(generate_scenario(seed, SMALL))
 
 
-def test_width_one_is_the_greedy_rollout():
+def test_the_probability_beam_of_width_one_is_the_greedy_rollout():
     for seed in range(12):
         model = small_model(seed)
         greedy_g, greedy_actions = general_episode(POLICY.network, model)
-        plan = general_beam(FORWARD, model, 1, keep_greedy=False)
-        assert plan.actions == greedy_actions
-        assert plan.sum_aoi == greedy_g
+        actions = ranked_beam(FORWARD, StateEncoder(model), model.initial_state(), 1, "probability")
+        assert actions == greedy_actions
+        assert model.sum_aoi(actions) == greedy_g
+        assert general_beam(FORWARD, model, 1) == general_beam(FORWARD, model, 1, rankings=())
 
 
 def test_width_one_is_the_greedy_rollout_on_a_large_field_from_a_mid_episode_state():
@@ -34,9 +42,8 @@ def test_width_one_is_the_greedy_rollout_on_a_large_field_from_a_mid_episode_sta
     _, actions = general_episode(FORWARD, model)
     states, _ = model.rollout(actions[:20])
     greedy_g, greedy_actions = general_episode(FORWARD, model, state=states[-1])
-    plan = general_beam(FORWARD, model, 1, state=states[-1], keep_greedy=False)
-    assert plan.actions == greedy_actions and plan.sum_aoi == greedy_g
-    assert len(plan.actions) == model.tau - 20
+    actions = ranked_beam(FORWARD, StateEncoder(model), states[-1], 1, "probability")
+    assert actions == greedy_actions and len(actions) == model.tau - 20
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -46,9 +53,12 @@ def test_a_wider_beam_is_never_worse_than_the_greedy_rollout(seed, width):
     greedy_g, _ = general_episode(FORWARD, model)
     plan = general_beam(FORWARD, model, width)
     assert plan.sum_aoi <= greedy_g
-    assert plan.greedy_sum_aoi == greedy_g
+    assert plan.candidates["greedy"] == greedy_g
     assert plan.sum_aoi == model.sum_aoi(plan.actions)  # its G is the twin's, every action feasible
-    assert plan.source == ("beam" if plan.sum_aoi < greedy_g else "greedy")
+    assert plan.sum_aoi == min(plan.candidates.values()) == plan.candidates[plan.source]
+    for rank_by in ("probability", "bound"):  # each beam's own schedule is feasible to the end
+        actions = ranked_beam(FORWARD, StateEncoder(model), model.initial_state(), width, rank_by)
+        assert model.sum_aoi(actions) == plan.candidates[rank_by]
 
 
 def test_the_beam_is_deterministic_and_finds_better_plans_than_the_greedy_rollout():
@@ -58,7 +68,7 @@ def test_the_beam_is_deterministic_and_finds_better_plans_than_the_greedy_rollou
         first = general_beam(FORWARD, model, 8, encoder=StateEncoder(model))
         again = general_beam(POLICY.network, model, 8)  # the torch module: the same forward built
         assert first == again
-        better += first.source == "beam"
+        better += first.source != "greedy"
     assert better >= 2  # 8 widths of look-ahead do find what the greedy rollout misses
 
 
@@ -81,3 +91,70 @@ def test_a_width_below_one_is_refused():
         assert "at least 1" in str(exc)
     else:
         raise AssertionError("width 0 was accepted")
+
+
+def test_the_policy_follows_its_beam_plan_and_the_greedy_network_off_it():
+    model = small_model(3)
+    beam = GeneralPolicy(POLICY.network, {}, beam_width=8)
+    greedy = GeneralPolicy(POLICY.network, {})
+    g, actions = run_episode(model, beam)
+    assert (g, actions) == (beam.plan.sum_aoi, beam.plan.actions)
+    assert g == general_beam(FORWARD, model, 8).sum_aoi
+    # off the plan (a first action to another state): each decision there is the network's greedy one
+    greedy.reset(model)
+    beam.reset(model)
+    start = model.initial_state()
+    state = next(
+        child
+        for child in (model.step(start, a)[0] for a in model.feasible_actions(start))
+        if child != beam._plan_states[1]
+    )
+    off_plan = 0
+    while not model.done(state):
+        on_plan = beam._plan_states[state.slot - 1] == state
+        off_plan += not on_plan
+        assert beam.act(state) == (beam.plan.actions[state.slot - 1] if on_plan else greedy.act(state))
+        state, _ = model.step(state, beam.act(state))
+    assert off_plan > 0
+
+
+def test_the_cli_plans_with_the_general_beam_and_refuses_a_bad_width(capsys):
+    code, out, _ = run(capsys, "eval", "paper-1-y5", "--policy", "general", "--json")
+    assert code == 0 and json.loads(out)["sum_aoi_mean"] == 14  # the beam's (optimal); greedy: 17
+    code, out, _ = run(capsys, "eval", "paper-1-y5", "--policy", "general", "--general-beam", "1", "--json")
+    assert code == 0 and json.loads(out)["sum_aoi_mean"] == 17
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "planner.cli",
+            "eval",
+            "paper-2",
+            "--policy",
+            "general",
+            "--general-beam",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "--general-beam" in result.stderr
+
+
+def test_the_rank_bound_of_a_few_rows_is_the_rank_bound():
+    from planner.search.bounds import LowerBound, cost_units
+
+    for seed in (2, 9, 17):
+        model = Model(generate_scenario(seed))
+        bound = LowerBound(model, cost_units(model)[0])
+        rng = np.random.default_rng(seed)
+        states = [s for s in random_states(model, rng, 60) if s.slot >= 2]
+        for slot in sorted({s.slot for s in states}):
+            rows = [s for s in states if s.slot == slot]
+            cell = np.array([model.cell_index(s.cell) for s in rows])
+            aoi = np.array([s.aoi for s in rows])
+            battery = np.array([s.battery for s in rows])
+            np.testing.assert_array_equal(
+                bound.rank_of_rows(slot, cell, aoi, battery), bound.rank(slot, cell, aoi, battery)
+            )

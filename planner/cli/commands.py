@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from planner.cli.errors import UsageError
+from planner.learning import DEFAULT_GENERAL_BEAM
 from twin.model import Model
 from twin.scenario import PRESETS, load_scenario
 
@@ -94,7 +95,7 @@ def cmd_solve(args) -> int:
     started = time.perf_counter()
     auto = None
     if args.method == "auto":
-        auto = plan_auto(model, args.plan_seconds, _stderr_log)
+        auto = plan_auto(model, args.plan_seconds, _stderr_log, args.general_beam)
         solution = auto.solution
     else:
         solution = solve(model, method=args.method, time_limit_s=args.time_limit)
@@ -150,13 +151,23 @@ def _stderr_log(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def auto_policy(model: Model, plan_seconds: float | None, log=None):
+def _check_general_beam(width: int) -> int:
+    if width < 1:
+        raise UsageError(
+            f"--general-beam must be a whole number of states per slot >= 1 (1: the general "
+            f"network's greedy rollout), got {width}"
+        )
+    return width
+
+
+def auto_policy(model: Model, plan_seconds: float | None, log=None, general_beam: int = DEFAULT_GENERAL_BEAM):
     """The `auto` policy, with the shipped DQN as a candidate where one exists for the scenario, and
-    the shipped general model on every scenario."""
+    the shipped general model (its beam of `general_beam` states per slot) on every scenario."""
     from planner.policies.auto import AutoPolicy
 
     if plan_seconds is not None and not plan_seconds > 0:
         raise UsageError(f"--plan-seconds must be a number of seconds > 0, got {plan_seconds:g}")
+    _check_general_beam(general_beam)
     budget_started = time.perf_counter()  # the DQN's load (torch: seconds) is part of the budget
     candidates = {}
     if (SHIPPED_MODELS / f"{model.scenario.name}.pt").exists():
@@ -166,25 +177,33 @@ def auto_policy(model: Model, plan_seconds: float | None, log=None):
     if (SHIPPED_MODELS / "general.pt").exists():  # the general planner: a seed on every scenario
         from planner.learning.general import make_general_policy
 
-        candidates["general"] = make_general_policy("general")
+        candidates["general"] = make_general_policy("general", general_beam)
     return AutoPolicy(plan_seconds, candidates=candidates, progress=log, budget_started=budget_started)
 
 
-def plan_auto(model: Model, plan_seconds: float | None, log):
+def plan_auto(model: Model, plan_seconds: float | None, log, general_beam: int = DEFAULT_GENERAL_BEAM):
     """`auto`'s plan from s(1), its progress on `log`: the `AutoSolution` (what won and why)."""
-    policy = auto_policy(model, plan_seconds, log)
+    policy = auto_policy(model, plan_seconds, log, general_beam)
     log(f"-- Planning {model.scenario.name} (auto, budget {plan_seconds:g} s)")
     policy.reset(model)
     return policy.last
 
 
-def make_cli_policy(name: str, model: Model, plan_seconds: float | None = None, log=None, **kwargs):
+def make_cli_policy(
+    name: str,
+    model: Model,
+    plan_seconds: float | None = None,
+    log=None,
+    general_beam: int = DEFAULT_GENERAL_BEAM,
+    **kwargs,
+):
     """A policy from its CLI name: auto, distance, random, exact, beam, dqn (the shipped model), dqn:PATH,
-    general (the shipped general model), general:PATH."""
+    general (the shipped general model, planning with its beam of `general_beam` states), general:PATH."""
     if name == "auto":
         from planner.search.auto import DEFAULT_PLAN_SECONDS
 
-        return auto_policy(model, DEFAULT_PLAN_SECONDS if plan_seconds is None else plan_seconds, log)
+        seconds = DEFAULT_PLAN_SECONDS if plan_seconds is None else plan_seconds
+        return auto_policy(model, seconds, log, general_beam)
     if name == "dqn" or name.startswith("dqn:"):
         from planner.learning.dqn import make_dqn_policy
 
@@ -192,7 +211,7 @@ def make_cli_policy(name: str, model: Model, plan_seconds: float | None = None, 
     if name == "general" or name.startswith("general:"):
         from planner.learning.general import make_general_policy
 
-        return make_general_policy(name)
+        return make_general_policy(name, _check_general_beam(general_beam))
     from planner.policies.baselines import make_policy
 
     try:
@@ -205,7 +224,7 @@ def cmd_eval(args) -> int:
     from planner.policies.evaluate import DEFAULT_EPISODES, evaluate
 
     model = Model(load_scenario(args.scenario))
-    policy = make_cli_policy(args.policy, model, args.plan_seconds, _stderr_log)
+    policy = make_cli_policy(args.policy, model, args.plan_seconds, _stderr_log, args.general_beam)
     episodes = args.episodes or DEFAULT_EPISODES.get(args.policy, 1)
     bar = None
     if episodes > 1 and not args.json:
@@ -305,7 +324,9 @@ def cmd_fly(args) -> int:
     wind = parse_cli_wind(args.wind)
     for line in snapped_nodes(model.scenario):
         log(f"-- {line}")
-    policy = make_cli_policy(args.policy or default_fly_policy(model), model, args.plan_seconds, log)
+    policy = make_cli_policy(
+        args.policy or default_fly_policy(model), model, args.plan_seconds, log, args.general_beam
+    )
     _plan_before_flight(model, policy, args.seed, log)
     with ExitStack() as stack:
         url = args.connect
@@ -406,7 +427,7 @@ def cmd_plan(args) -> int:
     model = Model(load_scenario(args.scenario))
     for line in snapped_nodes(model.scenario):
         print(line)
-    policy = make_cli_policy(args.policy, model, args.plan_seconds, _stderr_log)
+    policy = make_cli_policy(args.policy, model, args.plan_seconds, _stderr_log, args.general_beam)
     _plan_before_flight(model, policy, args.seed, _stderr_log)
     sum_aoi, actions = run_episode(model, policy, seed=args.seed)
     origin = grid_origin(model.scenario, args.home)

@@ -18,6 +18,7 @@ from planner.cli.commands import (
     cmd_solve,
 )
 from planner.experiments.reproduce import FIGURES as REPRODUCE_FIGURES
+from planner.learning import DEFAULT_GENERAL_BEAM
 from planner.learning.train_args import add_train_arguments
 from planner.search.lower_bound import DEFAULT_STATE_BUDGET as LOWER_BOUND_STATES
 from planner.search.lower_bound import WIDE_TABLE_ENTRIES as LOWER_BOUND_ENTRIES
@@ -53,6 +54,18 @@ def _add_plan_seconds(p: argparse.ArgumentParser) -> None:
         metavar="SECONDS",
         help="the auto policy's planning budget (default 10): the exact optimum where it is "
         "proven in time, else the best plan of the shipped DQN, the beam search, tours and local search",
+    )
+
+
+def _add_general_beam(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--general-beam",
+        type=int,
+        default=DEFAULT_GENERAL_BEAM,
+        metavar="WIDTH",
+        help="states per slot of the general planner's beam (--policy general, and auto's general "
+        f"candidate; default {DEFAULT_GENERAL_BEAM}): the best of two beams guided by the network "
+        "and its greedy rollout, planned before the first slot; 1: the network's greedy rollout",
     )
 
 
@@ -171,6 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
         "why), exact or beam",
     )
     _add_plan_seconds(p)
+    _add_general_beam(p)
     p.add_argument(
         "--time-limit",
         type=float,
@@ -211,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
     p.add_argument("--policy", default="auto", metavar="POLICY", help=POLICY_HELP)
     _add_plan_seconds(p)
+    _add_general_beam(p)
     p.add_argument(
         "--episodes",
         type=int,
@@ -390,6 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--policy", default=None, metavar="POLICY", help=POLICY_HELP)
     _add_plan_seconds(p)
+    _add_general_beam(p)
     p.add_argument(
         "--mode",
         choices=["guided", "mission"],
@@ -457,6 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
     p.add_argument("--policy", default="auto", metavar="POLICY", help=POLICY_HELP)
     _add_plan_seconds(p)
+    _add_general_beam(p)
     p.add_argument(
         "--out",
         required=True,

@@ -403,32 +403,52 @@ def general_episode(
 
 
 class GeneralPolicy:
-    """The greedy policy of the general network (name "general"), on any scenario."""
+    """The general network's policy (name "general"), on any scenario. With `beam_width` 1 it
+    plays the network greedily; wider, `reset` plans with `general_beam` from s(1) and `act`
+    follows that plan while the state is the one it predicted, and decides by the network's
+    greedy action wherever the vehicle is off it (a decision per slot, no replanning)."""
 
     name = "general"
 
-    def __init__(self, network: GeneralNetwork, metadata: dict):
+    def __init__(self, network: GeneralNetwork, metadata: dict, beam_width: int = 1):
+        if beam_width < 1:
+            raise ValueError(f"the general beam's width must be at least 1, got {beam_width}")
         self.network = network.eval()
         self.metadata = metadata
+        self.beam_width = beam_width
         self._forward = NumpyGeneralNetwork(self.network)  # a decision in a fraction of torch's time
         self._encoder: StateEncoder | None = None
+        self.plan = None  # the latest `BeamPlan` (beam_width > 1)
+        self._plan_states: list[State] = []  # the states it predicts, s(1)..s(tau + 1)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path = SHIPPED_GENERAL) -> GeneralPolicy:
+    def from_checkpoint(cls, path: str | Path = SHIPPED_GENERAL, beam_width: int = 1) -> GeneralPolicy:
         network, metadata = load_general(path)
-        return cls(network, metadata)
+        return cls(network, metadata, beam_width)
 
     def reset(self, model: Model, seed: int | None = None) -> None:
-        if self._encoder is None or self._encoder.model is not model:
+        stale = self._encoder is None or self._encoder.model is not model
+        if stale:
             self._encoder = StateEncoder(model)
         if not self._forward.is_current(self.network):  # trained since: the new weights
             self._forward = NumpyGeneralNetwork(self.network)
+            stale = True
+        if self.beam_width > 1 and (stale or self.plan is None):  # deterministic: one plan per model
+            from planner.learning.general_beam import general_beam  # it builds on this module
+
+            assert self._encoder is not None
+            self.plan = general_beam(self._forward, model, self.beam_width, encoder=self._encoder)
+            self._plan_states = model.rollout(self.plan.actions)[0]
 
     def act(self, state: State) -> int:
         assert self._encoder is not None, "reset() first"
         model = self._encoder.model
         if model.arrived(state):
             return model.encode_action("I", 0)
+        if self.plan is not None:
+            k = state.slot - 1
+            if k < len(self.plan.actions) and self._plan_states[k] == state:
+                return self.plan.actions[k]
         return fast_general_action(self._forward, self._encoder, state)
 
 
@@ -471,15 +491,16 @@ def load_general(path: str | Path) -> tuple[GeneralNetwork, dict]:
     return network.eval(), metadata
 
 
-def make_general_policy(spec: str) -> GeneralPolicy:
-    """`general` (the shipped model) or `general:PATH` (a checkpoint of `planner train --general`)."""
+def make_general_policy(spec: str, beam_width: int = 1) -> GeneralPolicy:
+    """`general` (the shipped model) or `general:PATH` (a checkpoint of `planner train --general`),
+    planning with a beam of `beam_width` states per slot (1: the greedy rollout)."""
     if spec == "general":
         if not SHIPPED_GENERAL.exists():
             raise CheckpointError(
                 f"no shipped general model ({SHIPPED_GENERAL}); train one with `planner train --general`"
             )
-        return GeneralPolicy.from_checkpoint(SHIPPED_GENERAL)
+        return GeneralPolicy.from_checkpoint(SHIPPED_GENERAL, beam_width)
     prefix = "general:"
     if not spec.startswith(prefix) or not spec[len(prefix) :]:
         raise CheckpointError(f"policy {spec!r}: expected 'general' or 'general:PATH' to a checkpoint")
-    return GeneralPolicy.from_checkpoint(spec[len(prefix) :])
+    return GeneralPolicy.from_checkpoint(spec[len(prefix) :], beam_width)

@@ -1,25 +1,29 @@
-"""The general network as a search heuristic: a beam over the twin's states, ranked by the network.
+"""The general network as a search heuristic: beams over the twin's states, guided by the network.
 
 What the network's scores are: not cost-to-go. `general_train.imitation_loss` trains them as the
 logits (negated) of a softmax over the feasible actions, by cross-entropy to the expert's action;
 a softmax is blind to a shift of all the scores of one state, so a score has no unit and two
 states' scores are not comparable (the DQN's Q, in G units, is). What they do estimate is how
-likely the expert is to take each action: `log_softmax(-scores)` over A(s(n)). So the beam ranks
-a partial schedule by the sum of its actions' log-probabilities (the network's confidence in the
-whole prefix), and the cost so far (eq. 7's c(n), in G units) decides between copies of one state
-and, at the end, between the complete schedules:
+likely the expert is to take each action: `log_softmax(-scores)` over A(s(n)). So there is no
+"cost so far + the network's cost of the rest" to rank by; `general_beam` runs two beams instead,
+which find different plans (on 40 held-out scenarios each alone leaves a mean gap of 15-16% and
+13-14% at width 4-8, the better of the two 11%: `benchmarks/bench_general.py --beam`):
 
-- from s(n) (default s(1)), keep `width` states per slot; expand each by A(s(n)) (the mask);
-- one batched forward per slot (`NumpyGeneralNetwork.batch`: faster than torch's at every beam
-  width here, `benchmarks/bench_general.py --beam`);
-- merge identical children (same cell, AoIs, batteries): the copy of least cost so far is kept,
-  ranked by the best log-probability of its copies;
-- keep the `width` best ranked (ties: the lower score, then the action order, as the greedy
-  rollout's argmin); those that arrived at L_f are closed with `Model.tail_cost`;
-- the complete schedule of least G, replayed in the model (its G recomputed by `Model.sum_aoi`),
-  against the greedy rollout's (`keep_greedy`): never worse than it by construction.
+- "probability": a partial schedule is ranked by the sum of its actions' log-probabilities (the
+  network's confidence in the whole prefix), every feasible action expanded;
+- "bound": ranked by its cost so far (eq. 7's c(n), in G units) plus the search's admissible lower
+  bound of the rest (`planner.search.bounds.LowerBound.rank_of_rows`, the rank relaxation; the
+  exact tail cost once arrived), each state expanded by the network's `PROPOSALS` most likely actions only.
 
-Width 1 keeps the most likely child of the one state each slot: the greedy rollout itself.
+Both keep `width` states per slot from s(n) (default s(1)), run one batched forward per slot
+(`NumpyGeneralNetwork.batch`: faster than torch's at every width up to 32 measured), merge
+identical children (same cell, AoIs, batteries; the copy of least cost so far is kept, where the
+group's best-ranked copy ranks), break ties by the lower score, then the action order (as the
+greedy rollout's argmin), and close the states that arrive at L_f with the tail cost. The answer
+is the complete schedule of least G among both beams' and the greedy rollout's, replayed in the
+checked twin (G recomputed from its states): never worse than the greedy rollout, by construction.
+The probability beam of width 1 keeps the most likely child of its one state: the greedy rollout
+itself (tests/test_general_beam.py), so `general_beam(width=1)` is the greedy rollout alone.
 """
 
 from __future__ import annotations
@@ -28,11 +32,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.learning import DEFAULT_GENERAL_BEAM
 from planner.learning.general import GeneralNetwork, StateEncoder, general_episode
 from planner.learning.general_numpy import NumpyGeneralNetwork
+from planner.search.bounds import LowerBound, cost_units
 from twin.model import Model, State
 
-DEFAULT_GENERAL_BEAM = 8
+RANKINGS = ("probability", "bound")
+# the bound beam's children per state: the network's most likely actions (2 of 2, 3, 5 tried at
+# width 8 on 40 held-out scenarios: mean gap 13.7%, 16.2%, 16.7%)
+PROPOSALS = 2
 
 
 @dataclass(frozen=True)
@@ -42,8 +51,8 @@ class BeamPlan:
 
     sum_aoi: float
     actions: list[int]
-    greedy_sum_aoi: float | None  # the greedy rollout's G (None: not played, keep_greedy=False)
-    source: str  # "beam" or "greedy": which won
+    source: str  # which found it: "greedy", "probability" or "bound" (ties: the first of these)
+    candidates: dict[str, float]  # each one's G
 
 
 def _log_softmax(scores: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -69,21 +78,38 @@ def general_beam(
     *,
     state: State | None = None,
     encoder: StateEncoder | None = None,
-    keep_greedy: bool = True,
+    rankings: tuple[str, ...] = RANKINGS,
 ) -> BeamPlan:
-    """The best schedule of a `width`-state beam ranked by the network (module docstring), from
-    `state` (default s(1)). Deterministic: every tie is broken by a fixed order."""
+    """The least-G schedule of the greedy rollout and the `rankings`' beams of `width` states
+    (width 1: the greedy rollout alone), from `state` (default s(1)); the module docstring.
+    Deterministic: every tie is broken by a fixed order."""
     if width < 1:
         raise ValueError(f"the general beam's width must be at least 1, got {width}")
     forward = network if isinstance(network, NumpyGeneralNetwork) else NumpyGeneralNetwork(network)
     encoder = encoder if encoder is not None and encoder.model is model else StateEncoder(model)
     root = state or model.initial_state()
-    idle = model.encode_action("I", 0)
-    if model.done(root) or model.arrived(root):
-        actions = [idle] * (model.tau - root.slot + 1)
-        return BeamPlan(_replayed(model, root, actions), actions, None, "beam")
+    greedy_g, greedy_actions = general_episode(forward, model, state=root, encoder=encoder)
+    best = BeamPlan(greedy_g, greedy_actions, "greedy", {"greedy": greedy_g})
+    if width == 1 or model.done(root) or model.arrived(root):
+        return best
+    for rank_by in rankings:
+        actions = ranked_beam(forward, encoder, root, width, rank_by)
+        g = _replayed(model, root, actions)
+        best.candidates[rank_by] = g
+        if g < best.sum_aoi:
+            best = BeamPlan(g, actions, rank_by, best.candidates)
+    return best
+
+
+def ranked_beam(
+    forward: NumpyGeneralNetwork, encoder: StateEncoder, root: State, width: int, rank_by: str
+) -> list[int]:
+    """The actions from `root` (not yet arrived) of the least-G schedule one beam of `width`
+    states, ranked by `rank_by` ("probability" or "bound"), closes."""
+    if rank_by not in RANKINGS:
+        raise ValueError(f"the general beam ranks by one of {RANKINGS}, got {rank_by!r}")
+    model = encoder.model
     m = model.num_nodes
-    width_actions = m + 1
     weights, amax = model.weights, model.aoi_max
     states = [root]
     cell = np.array([model.cell_index(root.cell)])
@@ -93,15 +119,22 @@ def general_beam(
     logp = np.zeros(1)
     layers: list[tuple[np.ndarray, np.ndarray]] = []  # per slot: (parent index, action) of each kept
     best: tuple[float, int, int, int] | None = None  # (G, layer count, parent index, action)
+    if rank_by == "bound":
+        units, unit, _ = cost_units(model)
+        lower = LowerBound(model, units)
     for slot in range(root.slot, model.tau + 1):
         encoded = [encoder.encode(s) for s in states]
         scores = forward.batch(*(np.stack(parts) for parts in zip(*encoded))).reshape(len(states), -1)
         mask = np.stack([model.action_mask(s) for s in states])
         child_logp = logp[:, None] + _log_softmax(scores, mask)
+        if rank_by == "bound":  # the network's most likely actions only
+            local = np.where(mask, scores, np.inf)
+            top = np.argsort(local, axis=1, kind="stable")[:, :PROPOSALS]
+            proposed = np.zeros_like(mask)
+            np.put_along_axis(proposed, top, True, axis=1)
+            mask &= proposed
         parent, action = np.nonzero(mask)
-        rank = np.lexsort((scores[parent, action], -child_logp[parent, action]))  # stable: action order
-        parent, action = parent[rank], action[rank]
-        move, node = np.divmod(action, width_actions)
+        move, node = np.divmod(action, m + 1)
         slot_cost = cost + aoi @ weights
         child_cell = model.next_cell[cell[parent], move]
         child_aoi = np.minimum(aoi[parent] + 1, amax[None, :])  # eq. (6)
@@ -111,54 +144,50 @@ def general_beam(
         child_battery[sent, node[sent] - 1] -= model.transmit_quanta[
             cell[parent[sent]], node[sent] - 1
         ]  # eq. (5)
+        arrived = (child_cell == model.final_index) | (slot == model.tau)
+        closed = slot_cost[parent] + _tails(model, child_aoi, model.tau - slot)  # G if it stops here
+        if rank_by == "probability":
+            rank = np.lexsort((scores[parent, action], -child_logp[parent, action]))  # stable: action order
+        else:
+            estimate = closed.copy()
+            go = np.flatnonzero(~arrived)
+            estimate[go] = slot_cost[parent[go]] + unit * lower.rank_of_rows(
+                slot + 1, child_cell[go], child_aoi[go], child_battery[go]
+            )
+            rank = np.lexsort((scores[parent, action], -child_logp[parent, action], estimate))
         # merge identical children: each group ranked where its first copy is, its cheapest copy kept
-        rows = np.concatenate([child_cell[:, None], child_aoi, child_battery], axis=1)
+        rows = np.concatenate([child_cell[:, None], child_aoi, child_battery], axis=1)[rank]
         _, first, group = np.unique(rows, axis=0, return_index=True, return_inverse=True)
         group = group.reshape(-1)
-        position = np.arange(len(rows))
-        keep_order = np.lexsort((position, slot_cost[parent], first[group]))
+        keep_order = np.lexsort((np.arange(len(rows)), slot_cost[parent[rank]], first[group]))
         is_first = np.ones(len(keep_order), dtype=bool)
         is_first[1:] = group[keep_order[1:]] != group[keep_order[:-1]]
-        pick = keep_order[is_first][:width]  # groups in rank order, each by its cheapest copy
-        arrived = (child_cell[pick] == model.final_index) | (slot == model.tau)
-        for index in pick[arrived]:
-            g = slot_cost[parent[index]] + _tail(model, child_aoi[index], model.tau - slot)
-            if best is None or g < best[0]:
-                best = (g, len(layers), int(parent[index]), int(action[index]))
-        go = pick[~arrived]
+        pick = rank[keep_order[is_first][:width]]  # groups in rank order, each by its cheapest copy
+        for index in pick[arrived[pick]]:
+            if best is None or closed[index] < best[0]:
+                best = (float(closed[index]), len(layers), int(parent[index]), int(action[index]))
+        go = pick[~arrived[pick]]
         if len(go) == 0:
             break
         layers.append((parent[go], action[go]))
         cell, aoi, battery = child_cell[go], child_aoi[go], child_battery[go]
         cost, logp = slot_cost[parent[go]], child_logp[parent[go], action[go]]
         states = [_state(model, slot + 1, c, a, e) for c, a, e in zip(cell, aoi, battery)]
-    assert best is not None, "the beam always closes a schedule by slot tau"
-    actions = _actions(layers, best)
-    actions += [idle] * (model.tau - root.slot + 1 - len(actions))
-    plan = BeamPlan(_replayed(model, root, actions), actions, None, "beam")
-    if not keep_greedy:
-        return plan
-    greedy_g, greedy_actions = general_episode(forward, model, state=root, encoder=encoder)
-    if plan.sum_aoi < greedy_g:
-        return BeamPlan(plan.sum_aoi, plan.actions, greedy_g, "beam")
-    return BeamPlan(greedy_g, greedy_actions, greedy_g, "greedy")
-
-
-def _tail(model: Model, aoi: np.ndarray, remaining: int) -> float:
-    """sum of c(k) over the `remaining` slots after arrival, nothing scheduled (Model.tail_cost)."""
-    return float(
-        sum(w * model.aoi_run_total[j, a, remaining] for j, (w, a) in enumerate(zip(model.weights, aoi)))
-    )
-
-
-def _actions(layers: list[tuple[np.ndarray, np.ndarray]], best: tuple[float, int, int, int]) -> list[int]:
-    _, depth, index, action = best
-    actions = [action]
+    assert best is not None, "a beam always closes a schedule by slot tau"
+    _, depth, index, last = best
+    actions = [last]
     for parents, moves in reversed(layers[:depth]):
         actions.append(int(moves[index]))
         index = int(parents[index])
     actions.reverse()
-    return actions
+    return actions + [model.encode_action("I", 0)] * (model.tau - root.slot + 1 - len(actions))
+
+
+def _tails(model: Model, aoi: np.ndarray, remaining: int) -> np.ndarray:
+    """Per row of `aoi`: the sum of c(k) over the `remaining` slots after arrival, nothing
+    scheduled (`Model.tail_cost`)."""
+    nodes = np.arange(model.num_nodes)
+    return model.aoi_run_total[nodes[None, :], aoi, remaining] @ model.weights
 
 
 def _replayed(model: Model, state: State, actions: list[int]) -> float:

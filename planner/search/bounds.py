@@ -138,6 +138,18 @@ class LowerBound:
         delay = np.stack([reach[j][cell, battery[:, j]] for j in range(self.m)], axis=1)
         return self._rank_of_delays(remaining, aoi, delay)
 
+    def rank_of_rows(self, slot: int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray) -> np.ndarray:
+        """`rank` from these states' own cells alone, without the tables over every cell and battery
+        level that `rank` builds once per slot: the cheaper for a few states a slot on a large grid
+        (a 16-state beam on 20 x 20, tau 150: the tables took 12 ms a slot)."""
+        remaining = self.tau - slot + 1
+        dist = self.cell_distance[cell]  # (K, cells)
+        usable = (dist + self.model.distance_to_final[None, :] <= remaining) & (dist <= remaining - 2)
+        usable[:, self.model.final_index] = False  # arrival ends data collection
+        payable = self.quanta[None, :, :] <= battery[:, None, :]  # (K, cells, M)
+        nearest = np.where(usable[:, :, None] & payable, dist[:, :, None], _NEVER).min(axis=1)
+        return self._rank_of_delays(remaining, aoi, np.minimum(nearest, remaining - 1))
+
     def _rank_of_delays(self, remaining: int, aoi: np.ndarray, delay: np.ndarray) -> np.ndarray:
         """The rank bound from each state's AoIs and the slots until each node can first be updated."""
         bound = np.zeros(len(aoi), dtype=self.weights.dtype)
