@@ -105,9 +105,10 @@ def measure_beams(model: Model, policy: GeneralPolicy, widths: list[int]) -> dic
     encoder = StateEncoder(model)
     row: dict = {}
     for width in widths:
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.thread_time()
         plan = general_beam(policy._forward, model, width, encoder=encoder)
         row[f"beam{width}_seconds"] = time.perf_counter() - started
+        row[f"beam{width}_cpu_seconds"] = time.thread_time() - cpu_started
         row[f"general_beam{width}"] = plan.sum_aoi
         row[f"beam{width}_from"] = plan.source
     return row
@@ -224,7 +225,9 @@ def main() -> int:
             instances = [(k, s) for k, s in instances if s.name in references]
         rows = []
         beam_fields = [
-            f for w in args.beam for f in (f"general_beam{w}", f"beam{w}_seconds", f"beam{w}_from")
+            f
+            for w in args.beam
+            for f in (f"general_beam{w}", f"beam{w}_seconds", f"beam{w}_cpu_seconds", f"beam{w}_from")
         ]
         with open(out, "w", newline="") as f:
             writer = csv.DictWriter(f, FIELDS + tuple(beam_fields))
@@ -264,6 +267,10 @@ def main() -> int:
     if args.beam:
         worst_case_plan_seconds(policy, args.beam)
     baselines = (
+        (
+            "the general beam's plan followed (on plan; planned in reset, untimed)",
+            GeneralPolicy(policy.network, policy.metadata, beam_width=max(args.beam, default=8)),
+        ),
         ("torch forward", TorchForwardPolicy(policy.network, policy.metadata)),
         ("numpy forward, reference encoder", ReferenceEncoderPolicy(policy.network, policy.metadata)),
         ("numpy forward, fast encoder (the policy's)", policy),
@@ -304,6 +311,7 @@ def report_beams(rows: list[dict], widths: list[int]) -> None:
                 worse = sum(r[column] > r["general"] * (1 + TIE) for r in chosen)
                 worst = sorted(zip(gaps, (r["scenario"] for r in chosen)), reverse=True)[:5]
                 seconds = [float(r[f"beam{width}_seconds"]) for r in chosen]
+                cpu = [float(r[f"beam{width}_cpu_seconds"]) for r in chosen]
                 sources = {
                     k: [r[f"beam{width}_from"] for r in chosen].count(k) for k in ("probability", "bound")
                 }
@@ -311,7 +319,8 @@ def report_beams(rows: list[dict], widths: list[int]) -> None:
                     f"; better than greedy on {better} (found by the probability beam on "
                     f"{sources['probability']}, the bound beam on {sources['bound']}), worse on {worse}; "
                     "plan s mean "
-                    f"{np.mean(seconds):.3f}, p99 {np.percentile(seconds, 99):.3f}, max {max(seconds):.3f}; "
+                    f"{np.mean(seconds):.3f}, p99 {np.percentile(seconds, 99):.3f}, max {max(seconds):.3f} "
+                    f"(CPU mean {np.mean(cpu):.3f}, p99 {np.percentile(cpu, 99):.3f}); "
                     "worst " + ", ".join(f"{name} {gap:.1f}%" for gap, name in worst)
                 )
             print(line)
@@ -337,14 +346,16 @@ def worst_case_plan_seconds(policy: GeneralPolicy, widths: list[int], fields: in
         Model(dataclasses.replace(generate_scenario(seed, settings), tau=150)) for seed in range(fields)
     ]
     for width in widths:
-        seconds = []
+        seconds, cpu = [], []
         for model in models:
-            started = time.perf_counter()
+            started, cpu_started = time.perf_counter(), time.thread_time()
             general_beam(policy._forward, model, width, encoder=StateEncoder(model))
             seconds.append(time.perf_counter() - started)
+            cpu.append(time.thread_time() - cpu_started)
         print(
             f"beam {width}: plan seconds on {fields} 8-node 20 x 20 fields at tau 150: mean "
-            f"{np.mean(seconds):.3f}, max {max(seconds):.3f} (uptime: {os.popen('uptime').read().strip()})"
+            f"{np.mean(seconds):.3f}, max {max(seconds):.3f}; CPU mean {np.mean(cpu):.3f}, max "
+            f"{max(cpu):.3f} (uptime: {os.popen('uptime').read().strip()})"
         )
 
 

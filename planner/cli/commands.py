@@ -199,6 +199,7 @@ def make_cli_policy(
 ):
     """A policy from its CLI name: auto, distance, random, exact, beam, dqn (the shipped model), dqn:PATH,
     general (the shipped general model, planning with its beam of `general_beam` states), general:PATH."""
+    _check_general_beam(general_beam)  # whichever policy: a bad option is a mistake
     if name == "auto":
         from planner.search.auto import DEFAULT_PLAN_SECONDS
 
@@ -211,7 +212,7 @@ def make_cli_policy(
     if name == "general" or name.startswith("general:"):
         from planner.learning.general import make_general_policy
 
-        return make_general_policy(name, _check_general_beam(general_beam))
+        return make_general_policy(name, general_beam)
     from planner.policies.baselines import make_policy
 
     try:
@@ -411,6 +412,12 @@ def _plan_before_flight(model: Model, policy, seed: int, log) -> None:
         log(
             f"-- Plan: G = {_fmt(last.sum_aoi)} by {last.solution.method} in "
             f"{time.perf_counter() - started:.1f} s: {last.reason}"
+        )
+    beam = getattr(policy, "plan", None) if getattr(policy, "name", "") == "general" else None
+    if beam is not None:  # the general beam's, of --general-beam states per slot
+        log(
+            f"-- Plan: G = {_fmt(beam.sum_aoi)} by the general beam of width {policy.beam_width} "
+            f"({beam.source}) in {time.perf_counter() - started:.1f} s"
         )
 
 
