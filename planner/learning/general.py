@@ -7,11 +7,15 @@ in slots: the same numbers mean the same thing on every field. The network (`Gen
 embeds every node with the UAV's features, mixes the nodes by self-attention (no positional
 encoding: permuting the nodes permutes the node part of its output), pools them into a context,
 and scores every (move, node) action with a small head; the "nobody" choice (node 0) has a head of
-its own. Scores are costs, as the DQN's Q: the policy takes the feasible action of least score.
+its own. Lower scores are better, as the DQN's Q, and the greedy policy takes the feasible action of
+least score; but they are the negated logits of the imitation's softmax (`general_train`), with no
+unit, not a cost-to-go in G (`general_beam`'s docstring).
 
-`GeneralPolicy` ("general") plays a trained network greedily, masked by A(s(n)); checkpoints are a
-tensor file read with `torch.load(..., weights_only=True)` plus a JSON side file (metadata: the
-generator settings, the encoding version, the training steps), as the DQN's.
+`GeneralPolicy` ("general") plays a trained network greedily, masked by A(s(n)), or with
+`beam_width` > 1 plans with the network as a heuristic (`general_beam`) and follows that plan,
+greedy wherever the vehicle is off it; checkpoints are a tensor file read with
+`torch.load(..., weights_only=True)` plus a JSON side file (metadata: the generator settings, the
+encoding version, the training steps), as the DQN's.
 """
 
 from __future__ import annotations
