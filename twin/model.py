@@ -258,6 +258,25 @@ class Model:
         """A(s(n)) as a boolean mask over the `num_actions` actions."""
         return (self.move_mask(state)[:, None] & self.schedule_mask(state)[None, :]).reshape(-1)
 
+    def move_masks(self, slot: np.ndarray, cell: np.ndarray) -> np.ndarray:
+        """`move_mask` of K states given as rows (their slots and cell indices), shape (K, 5)."""
+        slot = np.broadcast_to(np.asarray(slot), np.shape(cell))
+        mask = self.move_feasible[np.minimum(slot, self.tau + 1), cell]  # row tau + 1: none, done
+        arrived = (slot >= 2) & (slot <= self.tau) & (cell == self.final_index)
+        mask[arrived] = np.arange(len(MOVES)) == IDLE
+        return mask
+
+    def action_masks(self, slot: np.ndarray, cell: np.ndarray, battery: np.ndarray) -> np.ndarray:
+        """`action_mask` of K states given as rows (slots, cell indices, batteries (K, M)), shape
+        (K, num_actions): one pass for a whole beam's slot."""
+        slot = np.broadcast_to(np.asarray(slot), np.shape(cell))
+        going = slot <= self.tau
+        sends = going & ~((slot >= 2) & (cell == self.final_index))
+        schedule = np.empty((len(cell), self.num_nodes + 1), dtype=bool)
+        schedule[:, 0] = going
+        schedule[:, 1:] = sends[:, None] & (battery >= self.transmit_quanta[cell])
+        return (self.move_masks(slot, cell)[:, :, None] & schedule[:, None, :]).reshape(len(cell), -1)
+
     def feasible_actions(self, state: State) -> list[int]:
         return [int(a) for a in np.flatnonzero(self.action_mask(state))]
 

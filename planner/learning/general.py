@@ -120,8 +120,20 @@ class StateEncoder:
         self.cheap_quanta = np.take_along_axis(self.quanta[sending].T, by_quanta, axis=1)
         self.cheap_head = np.ascontiguousarray(self.cheap_cells[:, :CHEAP_HEAD])
         self._later = np.arange(1 + NUM_MOVES) == 0  # _reach's rows: this cell, then the next cells
+        # `_reach_rows`' tables: uint8 where every slot count through a cell (at most 3 (G - 1) + 1)
+        # fits with room for "none" (255) less D(L) above FAR_CELLS, a quarter of int32's bytes
+        self.use_reach_type(np.uint8 if int(self.via_final.max()) + 1 < 200 else np.int32)
+        # (cells, M): what an update costs from each cell, inf from L_f (it never sends)
+        self._payable_quanta_cells = np.where(self.sending_cell[:, None], self.quanta, np.inf)
         self._payable_for: bytes | None = None  # the battery `_payable` was made for
         self._payable: tuple[np.ndarray, ...] = ()
+
+    def use_reach_type(self, kind: type) -> None:
+        """`_reach_rows`' integer type: np.uint8 (255 is "none") or np.int32 (NONE)."""
+        self._reach_type = kind
+        self._reach_none = np.iinfo(np.uint8).max if kind is np.uint8 else NONE
+        self._distance_small = self.cell_distance.astype(kind)
+        self._via_small = self.via_final.astype(kind)
 
     def _payable_cells(self, battery: np.ndarray) -> tuple[np.ndarray, ...]:
         """The sending cells each node's battery pays an update from, all nodes' in one flat array:
@@ -279,6 +291,161 @@ class StateEncoder:
         pairs[:, :, 6] = next_detour / SLOTS_SCALE
         pairs[:, :, 7] = next_to_payable < FAR_CELLS * CELLS_SCALE
         pairs[:, :, 8] = _sends(battery[None, :], next_cheapest)
+        return nodes, uav, moves, pairs
+
+    def _reach_rows(
+        self, origins: np.ndarray, slots_left: np.ndarray, battery: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        """`_reach` for K states at once, each with its own battery: origins (K, 1 + 5), this cell
+        (later slots) then the next cells (from the next slot), `slots_left` (K, 1 + 5) and
+        `battery` (K, M); shapes (K, 1 + 5, M). Dense over (state, origin, node, cell) instead of
+        `_payable_cells`' runs of one battery: the same minima of the same whole numbers."""
+        model = self.model
+        k, r = origins.shape
+        flat = origins.reshape(-1)
+        dist = self._distance_small[flat]  # (K * 6, cells)
+        via = self._via_small[flat]
+        rows = np.flatnonzero(np.tile(self._later, k))
+        dist[rows, flat[rows]] = 1  # at the origin itself: one slot of I first
+        via[rows, flat[rows]] += 1
+        limit = slots_left.reshape(-1, 1).astype(np.int32)  # (K * 6, 1); may be below 0
+        far = int(FAR_CELLS * CELLS_SCALE)
+        none = self._reach_type(self._reach_none)
+        in_reach = via <= limit  # (K * 6, cells)
+        pays = self._payable_quanta_cells[:, None, :] <= battery[None, :, :]  # (cells, K, M)
+        # only the cells some origin reaches and some battery pays from can be a minimum
+        useful = np.flatnonzero(in_reach.any(axis=0) & pays.any(axis=(1, 2)))
+        # "none" where the battery cannot pay from the cell; cells first: the minima over cells are
+        # then elementwise minima of contiguous slabs, several times faster in numpy than a
+        # reduction along the last axis
+        blocked = (~pays[useful]).view(np.uint8) * none  # (useful cells, K, M)
+        to_payable, detour = (
+            np.maximum(
+                np.where(in_reach[:, useful], table[:, useful], none).T.reshape(-1, k, r, 1),
+                blocked[:, :, None, :],
+            )
+            .min(axis=0, initial=none)
+            .astype(np.int32)
+            for table in (dist, via)
+        )  # (K, 6, M)
+        # "none" less the distance to L_f stays above `far`: capped at it as `_reach`'s NONE is
+        detour -= model.distance_to_final[origins].astype(np.int32)[:, :, None]
+        # the cheapest update in reach (whatever the battery): as `_reach`, over all K * 6 rows
+        m = self.quanta.shape[1]
+        reach = via[:, self.cheap_head] <= limit[:, :, None]  # (K * 6, M, CHEAP_HEAD)
+        first = reach.argmax(axis=2)
+        found = reach.any(axis=2)
+        if not found.all():
+            ks, js = np.nonzero(~found)
+            whole = via[ks[:, None], self.cheap_cells[js]] <= limit[ks]
+            first[ks, js] = whole.argmax(axis=1)
+            found[ks, js] = whole[np.arange(len(ks)), first[ks, js]]
+        cheapest = np.where(found, self.cheap_quanta[np.arange(m)[None, :], first], np.inf)
+        return np.minimum(to_payable, far), np.minimum(detour, far), cheapest.reshape(k, r, m)
+
+    def encode_batch(self, states: list[State]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`encode` of each state, stacked on a first axis (`encode_rows`)."""
+        model = self.model
+        return self.encode_rows(
+            np.array([s.slot for s in states], dtype=np.int64),
+            np.array([model.cell_index(s.cell) for s in states], dtype=np.int64),
+            np.array([s.aoi for s in states], dtype=np.int64).reshape(len(states), model.num_nodes),
+            np.array([s.battery for s in states], dtype=np.int64).reshape(len(states), model.num_nodes),
+        )
+
+    def encode_rows(
+        self, slot: np.ndarray | int, cell: np.ndarray, aoi: np.ndarray, battery: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`encode` of K states given as rows: their slots (or one for all), cell indices (K,),
+        AoIs and batteries (K, M); `encode`'s arrays with a first axis of K, bit for bit
+        (tests/test_general_batch_encoder.py). One pass of numpy for a whole beam's slot."""
+        model = self.model
+        m = model.num_nodes
+        cell = np.asarray(cell, dtype=np.int64)
+        k = len(cell)
+        slot = np.broadcast_to(np.asarray(slot, dtype=np.int64), (k,))
+        ux, uy = model.cell_x[cell].astype(np.float64), model.cell_y[cell].astype(np.float64)
+        aoi = np.asarray(aoi, dtype=np.float64).reshape(k, m)
+        battery = np.asarray(battery, dtype=np.float64).reshape(k, m)
+        slots_left = model.tau - slot + 1
+        distance_final = model.distance_to_final[cell]
+        slack = slots_left - distance_final
+        dx, dy = self.node_x[None, :] - ux[:, None], self.node_y[None, :] - uy[:, None]
+        dist = np.abs(dx) + np.abs(dy)  # (K, M)
+        next_cells = model.next_cell[cell]  # (K, 5)
+        sends_next = _sends(battery[:, None, :], self.quanta[next_cells])  # (K, 5, M)
+        here = self.quanta[cell]  # (K, M)
+        origins = np.concatenate([cell[:, None], next_cells], axis=1)
+        lefts = np.concatenate(
+            [slots_left[:, None], np.repeat(slots_left[:, None] - 1, NUM_MOVES, axis=1)], axis=1
+        )
+        reach = self._reach_rows(origins, lefts, battery)
+        to_payable, detour, cheapest = (r[:, 0] for r in reach)  # (K, M)
+        next_to_payable, next_detour, next_cheapest = (r[:, 1:] for r in reach)  # (K, 5, M)
+        cheapest_later = cheapest
+        can_send = battery >= here
+        after_send = np.where(can_send, battery - here, 0.0)
+        nodes = np.empty((k, m, NODE_FEATURES), dtype=np.float32)
+        nodes[:, :, 0] = dx / CELLS_SCALE
+        nodes[:, :, 1] = dy / CELLS_SCALE
+        nodes[:, :, 2] = dist / CELLS_SCALE
+        nodes[:, :, 3:8] = sends_next.transpose(0, 2, 1)
+        nodes[:, :, 8] = can_send
+        nodes[:, :, 9] = np.log1p(here) / 5.0
+        nodes[:, :, 10] = battery / self.battery_max
+        nodes[:, :, 11] = np.log1p(battery) / 5.0
+        nodes[:, :, 12] = aoi / self.aoi_max
+        nodes[:, :, 13] = aoi / SLOTS_SCALE
+        nodes[:, :, 14] = self.aoi_max / SLOTS_SCALE
+        nodes[:, :, 15] = self.weights * m
+        nodes[:, :, 16] = self.weight_share
+        nodes[:, :, 17] = self.weight_share * aoi / self.aoi_max
+        nodes[:, :, 18] = self.node_to_final
+        nodes[:, :, 19] = np.minimum(aoi + slots_left[:, None], self.aoi_max) / SLOTS_SCALE
+        nodes[:, :, 20] = np.minimum(here / np.maximum(battery, 1.0), 2.0) / 2.0
+        nodes[:, :, 21] = _sends(battery, cheapest_later)
+        nodes[:, :, 22] = _sends(after_send, cheapest_later)
+        nodes[:, :, 23] = np.clip(np.log(here / np.minimum(cheapest_later, 1e6)), -3.0, 3.0) / 3.0
+        nodes[:, :, 24] = to_payable / CELLS_SCALE
+        nodes[:, :, 25] = detour / SLOTS_SCALE
+        nodes[:, :, 26] = to_payable < FAR_CELLS * CELLS_SCALE
+        fx, fy = self.final[0] - ux, self.final[1] - uy
+        arrived = (slot >= 2) & (cell == model.final_index)
+        uav = np.empty((k, UAV_FEATURES), dtype=np.float32)
+        uav[:, 0] = slack / SLOTS_SCALE
+        uav[:, 1] = slack / np.maximum(slots_left, 1)
+        uav[:, 2] = slots_left / SLOTS_SCALE
+        uav[:, 3] = slots_left / model.tau
+        uav[:, 4] = fx / CELLS_SCALE
+        uav[:, 5] = fy / CELLS_SCALE
+        uav[:, 6] = distance_final / CELLS_SCALE
+        # one dot per row, as `encode`'s: a matrix product may round its sum otherwise
+        uav[:, 7] = [float(np.dot(self.weights, a)) / self.worst_cost for a in aoi]
+        uav[:, 8] = m / 8.0
+        uav[:, 9] = arrived
+        moves = np.zeros((k, NUM_MOVES, MOVE_FEATURES), dtype=np.float32)
+        moves[:, :, 0] = model.distance_to_final[next_cells] - distance_final[:, None]
+        moves[:, :, 1] = next_cells == cell[:, None]
+        moves[:, :, 2] = model.move_masks(slot, cell)
+        moves[:, :, 3] = (model.cell_x[next_cells] - ux[:, None]) * fx[:, None] / CELLS_SCALE
+        moves[:, :, 4] = (model.cell_y[next_cells] - uy[:, None]) * fy[:, None] / CELLS_SCALE
+        moves[:, :, 5] = np.arange(NUM_MOVES) == IDLE
+        arrives = next_cells == model.final_index
+        moves[:, :, 6] = arrives
+        moves[:, :, 7] = arrives * (slots_left[:, None] - 1) / SLOTS_SCALE
+        nx = model.cell_x[next_cells][:, :, None]
+        ny = model.cell_y[next_cells][:, :, None]
+        next_dist = np.abs(self.node_x - nx) + np.abs(self.node_y - ny)  # (K, 5, M)
+        pairs = np.empty((k, NUM_MOVES, m, PAIR_FEATURES), dtype=np.float32)
+        pairs[..., 0] = next_dist - dist[:, None, :]
+        pairs[..., 1] = next_dist / CELLS_SCALE
+        pairs[..., 2] = sends_next
+        pairs[..., 3] = next_dist + self.node_to_final * CELLS_SCALE <= slots_left[:, None, None] - 1
+        pairs[..., 4] = next_to_payable / CELLS_SCALE
+        pairs[..., 5] = np.clip(next_to_payable - to_payable[:, None, :], -1.0, 1.0)
+        pairs[..., 6] = next_detour / SLOTS_SCALE
+        pairs[..., 7] = next_to_payable < FAR_CELLS * CELLS_SCALE
+        pairs[..., 8] = _sends(battery[:, None, :], next_cheapest)
         return nodes, uav, moves, pairs
 
 

@@ -62,15 +62,6 @@ def _log_softmax(scores: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return logits - (peak + np.log(np.exp(logits - peak).sum(axis=1, keepdims=True)))
 
 
-def _state(model: Model, slot: int, cell: int, aoi: np.ndarray, battery: np.ndarray) -> State:
-    return State(
-        slot=slot,
-        cell=model.cell_of(cell),
-        aoi=tuple(int(a) for a in aoi),
-        battery=tuple(int(e) for e in battery),
-    )
-
-
 def general_beam(
     network: GeneralNetwork | NumpyGeneralNetwork,
     model: Model,
@@ -111,7 +102,6 @@ def ranked_beam(
     model = encoder.model
     m = model.num_nodes
     weights, amax = model.weights, model.aoi_max
-    states = [root]
     cell = np.array([model.cell_index(root.cell)])
     aoi = np.array([root.aoi], dtype=np.int64)
     battery = np.array([root.battery], dtype=np.int64)
@@ -123,9 +113,8 @@ def ranked_beam(
         units, unit, _ = cost_units(model)
         lower = LowerBound(model, units)
     for slot in range(root.slot, model.tau + 1):
-        encoded = [encoder.encode(s) for s in states]
-        scores = forward.batch(*(np.stack(parts) for parts in zip(*encoded))).reshape(len(states), -1)
-        mask = np.stack([model.action_mask(s) for s in states])
+        scores = forward.batch(*encoder.encode_rows(slot, cell, aoi, battery)).reshape(len(cell), -1)
+        mask = model.action_masks(slot, cell, battery)
         child_logp = logp[:, None] + _log_softmax(scores, mask)
         if rank_by == "bound":  # the network's most likely actions only
             local = np.where(mask, scores, np.inf)
@@ -172,7 +161,6 @@ def ranked_beam(
         layers.append((parent[go], action[go]))
         cell, aoi, battery = child_cell[go], child_aoi[go], child_battery[go]
         cost, logp = slot_cost[parent[go]], child_logp[parent[go], action[go]]
-        states = [_state(model, slot + 1, c, a, e) for c, a, e in zip(cell, aoi, battery)]
     assert best is not None, "a beam always closes a schedule by slot tau"
     _, depth, index, last = best
     actions = [last]
