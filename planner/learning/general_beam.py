@@ -15,15 +15,17 @@ which find different plans (on 40 held-out scenarios each alone leaves a mean ga
   bound of the rest (`planner.search.bounds.LowerBound.rank_of_rows`, the rank relaxation; the
   exact tail cost once arrived), each state expanded by the network's `PROPOSALS` most likely actions only.
 
-Both keep `width` states per slot from s(n) (default s(1)), run one batched forward per slot
-(`NumpyGeneralNetwork.batch`: faster than torch's at every width up to 32 measured), merge
-identical children (same cell, AoIs, batteries; the copy of least cost so far is kept, where the
-group's best-ranked copy ranks), break ties by the lower score, then the action order (as the
-greedy rollout's argmin), and close the states that arrive at L_f with the tail cost. The answer
-is the complete schedule of least G among both beams' and the greedy rollout's, replayed in the
-checked twin (G recomputed from its states): never worse than the greedy rollout, by construction.
-The probability beam of width 1 keeps the most likely child of its one state: the greedy rollout
-itself (tests/test_general_beam.py), so `general_beam(width=1)` is the greedy rollout alone.
+Both keep `width` states per slot from s(n) (default s(1)), as rows of cells, AoIs and batteries,
+and run one batched encode (`StateEncoder.encode_rows`, bit for bit `encode`'s arrays) and one
+batched forward per slot (`NumpyGeneralNetwork.batch`: faster than torch's at every width up to 32
+measured), merge identical children (same cell, AoIs, batteries; the copy of least cost so far is
+kept, where the group's best-ranked copy ranks), break ties by the lower score, then the action
+order (as the greedy rollout's argmin), and close the states that arrive at L_f with the tail
+cost. The answer is the complete schedule of least G among both beams' and the greedy rollout's,
+replayed in the checked twin (G recomputed from its states): never worse than the greedy rollout,
+by construction. The probability beam of width 1 keeps the most likely child of its one state:
+the greedy rollout itself (tests/test_general_beam.py), so `general_beam(width=1)` is the greedy
+rollout alone.
 """
 
 from __future__ import annotations
