@@ -24,6 +24,9 @@ planning time (mean, p99), then its planning time on five 8-node 20 x 20 fields 
 bench (the least best known and the greatest lower bound over the files), instead of recomputing
 them (auto at 10 s: half an hour per 200 scenarios); gaps are then to the least of those and
 benchmarks/results/best_plans.json.
+`--encode-per-state`: with --beam, the five fields' planning time also with `encode` one state at a
+time (`PerStateEncoder`: the beam before `StateEncoder.encode_rows`), interleaved, the same plans
+asserted.
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ from planner.policies.evaluate import evaluate  # noqa: E402
 from planner.search.auto import solve_auto  # noqa: E402
 from planner.search.lower_bound import certified_lower_bound  # noqa: E402
 from twin.generator import GeneratorSettings, generate_scenario  # noqa: E402
-from twin.model import Model  # noqa: E402
+from twin.model import Model, State  # noqa: E402
 from twin.scenario import PRESETS  # noqa: E402
 
 RANDOM_EPISODES = 100
@@ -203,6 +206,11 @@ def main() -> int:
         metavar="CSV",
         help="best known, lower bound, distance and random from these earlier CSVs of this bench",
     )
+    parser.add_argument(
+        "--encode-per-state",
+        action="store_true",
+        help="with --beam: the largest fields' planning time also with encode one state at a time",
+    )
     parser.add_argument("--csv", default=str(ROOT / "benchmarks" / "results" / "bench_general.csv"))
     args = parser.parse_args()
     if any(w < 1 for w in args.beam):
@@ -265,7 +273,7 @@ def main() -> int:
         report(rows)
         report_beams(rows, args.beam)
     if args.beam:
-        worst_case_plan_seconds(policy, args.beam)
+        worst_case_plan_seconds(policy, args.beam, per_state=args.encode_per_state)
     baselines = (
         (
             "the general beam's plan followed (on plan; planned in reset, untimed)",
@@ -339,24 +347,47 @@ def report_beams(rows: list[dict], widths: list[int]) -> None:
                 )
 
 
-def worst_case_plan_seconds(policy: GeneralPolicy, widths: list[int], fields: int = 5) -> None:
-    """The beam's planning time on 8-node 20 x 20 generated fields with tau = 150."""
+class PerStateEncoder(StateEncoder):
+    """`encode_rows` as the general beam encoded before it: `encode` one state at a time, stacked."""
+
+    def encode_rows(self, slot, cell, aoi, battery):
+        model = self.model
+        slots = np.broadcast_to(np.asarray(slot), np.shape(cell))
+        states = [
+            State(int(n), model.cell_of(c), tuple(int(a) for a in ages), tuple(int(e) for e in energy))
+            for n, c, ages, energy in zip(slots, cell, aoi, battery)
+        ]
+        return tuple(np.stack(parts) for parts in zip(*(self.encode(s) for s in states)))
+
+
+def worst_case_plan_seconds(
+    policy: GeneralPolicy, widths: list[int], fields: int = 5, per_state: bool = False
+) -> None:
+    """The beam's planning time on 8-node 20 x 20 generated fields with tau = 150; `per_state`:
+    also with `PerStateEncoder`, each field planned both ways in turn."""
     settings = GeneratorSettings(grid_min=20, nodes_min=8, tau_max=150)
     models = [
         Model(dataclasses.replace(generate_scenario(seed, settings), tau=150)) for seed in range(fields)
     ]
+    encoders = [("", StateEncoder)] + [(" (encode per state)", PerStateEncoder)] * per_state
     for width in widths:
-        seconds, cpu = [], []
+        seconds: dict[str, list[float]] = {name: [] for name, _ in encoders}
+        cpu: dict[str, list[float]] = {name: [] for name, _ in encoders}
         for model in models:
-            started, cpu_started = time.perf_counter(), time.thread_time()
-            general_beam(policy._forward, model, width, encoder=StateEncoder(model))
-            seconds.append(time.perf_counter() - started)
-            cpu.append(time.thread_time() - cpu_started)
-        print(
-            f"beam {width}: plan seconds on {fields} 8-node 20 x 20 fields at tau 150: mean "
-            f"{np.mean(seconds):.3f}, max {max(seconds):.3f}; CPU mean {np.mean(cpu):.3f}, max "
-            f"{max(cpu):.3f} (uptime: {os.popen('uptime').read().strip()})"
-        )
+            plans = []
+            for name, kind in encoders:
+                started, cpu_started = time.perf_counter(), time.thread_time()
+                plans.append(general_beam(policy._forward, model, width, encoder=kind(model)))
+                seconds[name].append(time.perf_counter() - started)
+                cpu[name].append(time.thread_time() - cpu_started)
+            assert all(plan == plans[0] for plan in plans), "the encoders' beams plan alike"
+        for name, _ in encoders:
+            print(
+                f"beam {width}{name}: plan seconds on {fields} 8-node 20 x 20 fields at tau 150: mean "
+                f"{np.mean(seconds[name]):.3f}, max {max(seconds[name]):.3f}; CPU mean "
+                f"{np.mean(cpu[name]):.3f}, max {max(cpu[name]):.3f} (uptime: "
+                f"{os.popen('uptime').read().strip()})"
+            )
 
 
 def report(rows: list[dict]) -> None:
