@@ -1,6 +1,8 @@
 """`StateEncoder.encode_rows` (the general beam's encoder of a whole slot) gives bit for bit the
 arrays `encode` gives one state at a time, and `Model.action_masks` the masks `action_mask` gives."""
 
+import dataclasses
+
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -46,6 +48,9 @@ def test_rows_are_encode_on_small_generated_fields(seed, walk):
     states = walks(model, np.random.default_rng(walk), 60)
     assert any(model.arrived(s) for s in states) and any(model.done(s) for s in states)
     assert_rows_are_encode(model, states)
+    # empty batteries: no cell any battery pays from, the minima over no cell at all
+    flat = [dataclasses.replace(s, battery=(0,) * model.num_nodes) for s in states]
+    assert_rows_are_encode(model, flat)
 
 
 def test_rows_are_encode_on_the_largest_generated_fields():
