@@ -15,15 +15,17 @@ which find different plans (on 40 held-out scenarios each alone leaves a mean ga
   bound of the rest (`planner.search.bounds.LowerBound.rank_of_rows`, the rank relaxation; the
   exact tail cost once arrived), each state expanded by the network's `PROPOSALS` most likely actions only.
 
-Both keep `width` states per slot from s(n) (default s(1)), run one batched forward per slot
-(`NumpyGeneralNetwork.batch`: faster than torch's at every width up to 32 measured), merge
-identical children (same cell, AoIs, batteries; the copy of least cost so far is kept, where the
-group's best-ranked copy ranks), break ties by the lower score, then the action order (as the
-greedy rollout's argmin), and close the states that arrive at L_f with the tail cost. The answer
-is the complete schedule of least G among both beams' and the greedy rollout's, replayed in the
-checked twin (G recomputed from its states): never worse than the greedy rollout, by construction.
-The probability beam of width 1 keeps the most likely child of its one state: the greedy rollout
-itself (tests/test_general_beam.py), so `general_beam(width=1)` is the greedy rollout alone.
+Both keep `width` states per slot from s(n) (default s(1)), as rows of cells, AoIs and batteries,
+and run one batched encode (`StateEncoder.encode_rows`, bit for bit `encode`'s arrays) and one
+batched forward per slot (`NumpyGeneralNetwork.batch`: faster than torch's at every width up to 32
+measured), merge identical children (same cell, AoIs, batteries; the copy of least cost so far is
+kept, where the group's best-ranked copy ranks), break ties by the lower score, then the action
+order (as the greedy rollout's argmin), and close the states that arrive at L_f with the tail
+cost. The answer is the complete schedule of least G among both beams' and the greedy rollout's,
+replayed in the checked twin (G recomputed from its states): never worse than the greedy rollout,
+by construction. The probability beam of width 1 keeps the most likely child of its one state:
+the greedy rollout itself (tests/test_general_beam.py), so `general_beam(width=1)` is the greedy
+rollout alone.
 """
 
 from __future__ import annotations
@@ -60,15 +62,6 @@ def _log_softmax(scores: np.ndarray, mask: np.ndarray) -> np.ndarray:
     logits = np.where(mask, -scores, -np.inf)
     peak = logits.max(axis=1, keepdims=True)
     return logits - (peak + np.log(np.exp(logits - peak).sum(axis=1, keepdims=True)))
-
-
-def _state(model: Model, slot: int, cell: int, aoi: np.ndarray, battery: np.ndarray) -> State:
-    return State(
-        slot=slot,
-        cell=model.cell_of(cell),
-        aoi=tuple(int(a) for a in aoi),
-        battery=tuple(int(e) for e in battery),
-    )
 
 
 def general_beam(
@@ -111,7 +104,6 @@ def ranked_beam(
     model = encoder.model
     m = model.num_nodes
     weights, amax = model.weights, model.aoi_max
-    states = [root]
     cell = np.array([model.cell_index(root.cell)])
     aoi = np.array([root.aoi], dtype=np.int64)
     battery = np.array([root.battery], dtype=np.int64)
@@ -123,9 +115,8 @@ def ranked_beam(
         units, unit, _ = cost_units(model)
         lower = LowerBound(model, units)
     for slot in range(root.slot, model.tau + 1):
-        encoded = [encoder.encode(s) for s in states]
-        scores = forward.batch(*(np.stack(parts) for parts in zip(*encoded))).reshape(len(states), -1)
-        mask = np.stack([model.action_mask(s) for s in states])
+        scores = forward.batch(*encoder.encode_rows(slot, cell, aoi, battery)).reshape(len(cell), -1)
+        mask = model.action_masks(slot, cell, battery)
         child_logp = logp[:, None] + _log_softmax(scores, mask)
         if rank_by == "bound":  # the network's most likely actions only
             local = np.where(mask, scores, np.inf)
@@ -172,7 +163,6 @@ def ranked_beam(
         layers.append((parent[go], action[go]))
         cell, aoi, battery = child_cell[go], child_aoi[go], child_battery[go]
         cost, logp = slot_cost[parent[go]], child_logp[parent[go], action[go]]
-        states = [_state(model, slot + 1, c, a, e) for c, a, e in zip(cell, aoi, battery)]
     assert best is not None, "a beam always closes a schedule by slot tau"
     _, depth, index, last = best
     actions = [last]
