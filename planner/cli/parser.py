@@ -210,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="exact: entries of one slot's table of the dual bound that prunes the search: more "
         "raise its AoI cap, fewer states, tables of tau x 3 x N x 4 bytes (default "
         f"{SEARCH_ENTRIES:,}; with --upper-bound, {EXACT_SEARCH_ENTRIES:,} proves paper-4-tau50 and "
-        "tau60, 2,500,000 tau70)",
+        "tau60, 2,500,000 tau70 and tau80)",
     )
     p.add_argument(
         "--bound-states",

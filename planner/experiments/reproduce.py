@@ -38,14 +38,14 @@ FIG5_SEEDS = 3
 # to tau100, paper-5-k4, paper-3-e16..e128); auto's plan where the file is not there.
 BEST_PLANS = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "best_plans.json"
 # The bound of each instance: the exact optimum where the exact search, pruned by auto's plan,
-# proves it in FIG5_EXACT_SECONDS; it is tried only where it is known to end in minutes (tau <= 70,
+# proves it in FIG5_EXACT_SECONDS; it is tried only where it is known to end in minutes (tau <= 80,
 # with the dual tables of FIG5_EXACT_ENTRIES, pruned by the stored plan: paper-4-tau60 in 54 s,
-# tau70 in 137 s; or batteries of at most 4 quanta: paper-3-e4 proves in 92 s), elsewhere it runs
-# out of memory or time. Everywhere else: `certified_lower_bound`.
+# tau70 in 137 s, tau80 in 170 s; or batteries of at most 4 quanta: paper-3-e4 proves in 92 s),
+# elsewhere it runs out of memory or time. Everywhere else: `certified_lower_bound`.
 FIG5_EXACT_SECONDS = 600.0
-FIG5_EXACT_MAX_SLOTS = 70
+FIG5_EXACT_MAX_SLOTS = 80
 # (up to tau, one slot's dual table): wider tables (a larger AoI cap) where the horizon is longer.
-FIG5_EXACT_ENTRIES = ((40, 150_000), (60, 700_000), (70, 2_500_000))
+FIG5_EXACT_ENTRIES = ((40, 150_000), (60, 700_000), (80, 2_500_000))
 FIG5_EXACT_MAX_BATTERY = 4
 # States the lower-bound search of each Fig. 5 instance expands (certified_lower_bound: 2M took
 # 16-160 s an instance, 26 min in all, at load 1.5-6.7; 500k keeps the certifier beside the

@@ -37,7 +37,7 @@ EXACT_STATE_LIMIT = 3_000_000
 # capped at 18 for the paper's 3 nodes on 121 cells, against 11 at RELAXED_TABLE_ENTRIES. Pruned by
 # the stored plans, it proves paper-4-tau50 (209; 5.2M states, 112 s) and tau60 (273.33; 18.8M
 # states, 656 s), where the narrower tables pass 3M states in one slot (load 2-3); tau70 took
-# 2,500,000 (cap 27: 342.33, 45.1M states, 2,020 s).
+# 2,500,000 (cap 27: 342.33, 45.1M states, 2,020 s), and so did tau80 (416, 11.7M states, 692 s).
 EXACT_SEARCH_ENTRIES = 700_000
 # The per-node bound's tables kept for the searches (`add_node_bound`), in entries of 4 bytes: twice
 # the lower-bound module's NODE_TABLES_KEPT, so that paper-3-e64 (117M entries, 470 MB) has them too
