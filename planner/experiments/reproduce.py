@@ -25,6 +25,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from planner.search.bounds import RELAXED_TABLE_ENTRIES
+from planner.search.solver import EXACT_SEARCH_ENTRIES
+
 FIGURES = ("fig3", "fig4", "fig5a", "fig5b", "fig5c")
 DEFAULT_OUT = Path("reproduce")
 # Scenarios 3-5 train the `demo` preset (DQfD on the stored best plan, BEST_PLANS below; its own
@@ -45,7 +48,7 @@ BEST_PLANS = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "b
 FIG5_EXACT_SECONDS = 600.0
 FIG5_EXACT_MAX_SLOTS = 80
 # (up to tau, one slot's dual table): wider tables (a larger AoI cap) where the horizon is longer.
-FIG5_EXACT_ENTRIES = ((40, 150_000), (60, 700_000), (80, 2_500_000))
+FIG5_EXACT_ENTRIES = ((40, RELAXED_TABLE_ENTRIES), (60, EXACT_SEARCH_ENTRIES), (80, 2_500_000))
 FIG5_EXACT_MAX_BATTERY = 4
 # States the lower-bound search of each Fig. 5 instance expands (certified_lower_bound: 2M took
 # 16-160 s an instance, 26 min in all, at load 1.5-6.7; 500k keeps the certifier beside the
@@ -165,7 +168,9 @@ def certify_instance(name: str, quick: bool) -> tuple[float, str, float]:
         or max(node.battery_quanta for node in scenario.nodes) <= FIG5_EXACT_MAX_BATTERY
     ):
         try:
-            entries = next((n for slots, n in FIG5_EXACT_ENTRIES if scenario.tau <= slots), 150_000)
+            entries = next(
+                (n for slots, n in FIG5_EXACT_ENTRIES if scenario.tau <= slots), RELAXED_TABLE_ENTRIES
+            )
             optimum = solve_exact(
                 model,
                 upper_bound=planned.sum_aoi,
