@@ -38,6 +38,7 @@ from planner.learning import DEFAULT_GENERAL_BEAM
 from planner.learning.general import GeneralNetwork, StateEncoder, general_episode
 from planner.learning.general_numpy import NumpyGeneralNetwork
 from planner.search.bounds import LowerBound, cost_units
+from planner.search.solver import backtrack_actions
 from twin.model import Model, State
 
 RANKINGS = ("probability", "bound")
@@ -164,13 +165,7 @@ def ranked_beam(
         cell, aoi, battery = child_cell[go], child_aoi[go], child_battery[go]
         cost, logp = slot_cost[parent[go]], child_logp[parent[go], action[go]]
     assert best is not None, "a beam always closes a schedule by slot tau"
-    _, depth, index, last = best
-    actions = [last]
-    for parents, moves in reversed(layers[:depth]):
-        actions.append(int(moves[index]))
-        index = int(parents[index])
-    actions.reverse()
-    return actions + [model.encode_action("I", 0)] * (model.tau - root.slot + 1 - len(actions))
+    return backtrack_actions(model, root.slot, layers, *best[1:])
 
 
 def _tails(model: Model, aoi: np.ndarray, remaining: int) -> np.ndarray:

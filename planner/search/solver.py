@@ -107,6 +107,25 @@ def _undominated(points: np.ndarray, deadline: float | None) -> np.ndarray:
     return mask
 
 
+def backtrack_actions(
+    model: Model,
+    root_slot: int,
+    layers: list[tuple[np.ndarray, np.ndarray]],
+    depth: int,
+    index: int,
+    action: int,
+) -> list[int]:
+    """The schedule from slot `root_slot` to a closed state: its last `action`, taken from state
+    `index` of layer `depth`, back through `layers` (per slot after the root: the parent index and
+    action of each state kept), then (I, 0) to tau."""
+    actions = [action]
+    for parents, moves in reversed(layers[:depth]):
+        actions.append(int(moves[index]))
+        index = int(parents[index])
+    actions.reverse()
+    return actions + [model.encode_action("I", 0)] * (model.tau - root_slot + 1 - len(actions))
+
+
 @dataclass
 class _Search:
     """One forward pass from `root`; `width` None means no truncation (the exact search)."""
@@ -217,7 +236,7 @@ class _Search:
                 break
         if best is None:
             return None, self.best_cost, complete, expanded
-        return self._actions(layers, best), self.best_cost, complete, expanded
+        return backtrack_actions(model, self.root.slot, layers, *best), self.best_cost, complete, expanded
 
     def _drop_dominated(self, pick, cell, aoi, battery, cost) -> np.ndarray:
         """`pick` without the states dominated by another of the same cell."""
@@ -232,16 +251,6 @@ class _Search:
             if hi - lo > 1:
                 keep[lo:hi] = _undominated(points[lo:hi], self.deadline)
         return pick[keep]
-
-    def _actions(self, layers, best) -> list[int]:
-        depth, index, action = best
-        actions = [action]
-        for parents, moves in reversed(layers[:depth]):
-            actions.append(int(moves[index]))
-            index = int(parents[index])
-        actions.reverse()
-        idle = self.model.encode_action("I", 0)
-        return actions + [idle] * (self.model.tau - self.root.slot + 1 - len(actions))
 
 
 def _sum_aoi_from(model: Model, state: State, actions: list[int]) -> float:
