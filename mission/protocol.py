@@ -90,7 +90,8 @@ def upload_mission(
     stored twice by MAVSDK. MISSION_COUNT is resent when no request comes within
     `item_timeout_s`, up to `retries` times; the transfer restarts with MISSION_COUNT (up to
     `retries` restarts) when the vehicle falls silent for `retries` waits of `ack_timeout_s` in
-    the middle (ArduPilot gives up after 8 s), or for one once all items are sent (the
+    the middle or cancels the transfer (ArduPilot gives up after 8 s without an item, with
+    MISSION_ACK OPERATION_CANCELLED), or for one once all items are sent (the
     acknowledgement may have been lost after the vehicle took the mission). A transfer that has
     not ended after (retries + 1) * (len(items) + 1) acknowledgement timeouts fails.
     """
@@ -115,7 +116,15 @@ def upload_mission(
                 raise MissionError(f"mission upload failed: not complete after {budget_s:.1f} s")
             wait_s = item_timeout_s if highest < 0 and count else ack_timeout_s
             message = _next(inbox, time.monotonic() + wait_s, accept)
-            if message is None:
+            # the vehicle gave the transfer up (ArduPilot: 8 s without an item, a lossy link): as
+            # when it falls silent, the transfer restarts
+            cancelled = (
+                message is not None
+                and message.get_type() == "MISSION_ACK"
+                and message.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+                and highest >= 0
+            )
+            if message is None or cancelled:
                 if highest < 0:
                     count_resends += 1
                     if count_resends > retries:
@@ -125,10 +134,15 @@ def upload_mission(
                         )
                 else:
                     silent_waits += 1
-                    if highest < count - 1 and silent_waits < retries:
+                    if not cancelled and highest < count - 1 and silent_waits < retries:
                         continue  # the vehicle re-requests what it lost
                     restarts += 1
                     if restarts > retries:
+                        if cancelled:
+                            raise MissionError(
+                                f"mission upload failed: the vehicle cancelled it "
+                                f"(MAV_MISSION_OPERATION_CANCELLED) after {retries} restarts"
+                            )
                         waiting_for = (
                             "MISSION_ACK" if highest == count - 1 else f"request for item {highest + 1}"
                         )

@@ -46,6 +46,8 @@ class FakeVehicle:
     refuse_seq: an item seq it cannot store: the upload ends with MISSION_ACK UNSUPPORTED.
     give_up_after: an item seq after which it drops its first transfer silently, as MAVSDK does
     once its retries are spent.
+    cancel_after: an item seq after which its first `cancels` transfers end with MISSION_ACK
+    OPERATION_CANCELLED, as ArduPilot's upload timeout (8 s without an item) does.
     deaf: it asks for items but never takes one in.
     lost_acks: how many transfers it completes, keeping the mission, without sending MISSION_ACK.
     Out-of-order items get MISSION_ACK INVALID_SEQUENCE and the transfer goes on, as on ArduPilot.
@@ -59,6 +61,8 @@ class FakeVehicle:
         ask_twice=None,
         refuse_seq=None,
         give_up_after=None,
+        cancel_after=None,
+        cancels=1,
         deaf=False,
         lost_acks=0,
         mission=(),
@@ -73,6 +77,7 @@ class FakeVehicle:
         self.ask_twice = ask_twice
         self.refuse_seq = refuse_seq
         self.give_up_after = give_up_after
+        self.cancel_after, self.cancels = cancel_after, cancels
         self.lost_acks = lost_acks
         self.deaf = deaf
         self.mission = list(mission)
@@ -148,6 +153,10 @@ class FakeVehicle:
         self._receiving[message.seq] = from_message(message)
         if message.seq == self.give_up_after and self.uploads == 0:
             self._receiving, self.give_up_after = None, None
+            return
+        if message.seq == self.cancel_after and self.cancels > 0:
+            self._receiving, self.cancels = None, self.cancels - 1
+            self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED)
             return
         if message.seq == self.ask_twice and not self._asked_twice:
             self._asked_twice = True
@@ -268,6 +277,29 @@ def test_upload_restarts_when_the_vehicle_falls_silent_mid_transfer(vehicle_fact
     assert (vehicle.uploads, vehicle.mission) == (1, items)
     first_try = ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * 3
     assert vehicle.received == first_try + ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * len(items)
+
+
+def test_upload_restarts_when_the_vehicle_cancels_it_mid_transfer(vehicle_factory, link_to):
+    """ArduPilot cancels an upload after 8 s without an item (a lossy link): the ground restarts it."""
+    vehicle = vehicle_factory(cancel_after=1)
+    items = mission_of(3)
+    upload_mission(link_to(vehicle.port), items, *VEHICLE, ack_timeout_s=0.05, item_timeout_s=0.05, retries=3)
+    assert (vehicle.uploads, vehicle.mission) == (1, items)
+    first_try = ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * 2
+    assert vehicle.received == first_try + ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * len(items)
+
+
+def test_upload_cancelled_on_every_restart_gives_up_saying_so(vehicle_factory, link_to):
+    vehicle = vehicle_factory(cancel_after=0, cancels=100)
+    expected = (
+        r"^mission upload failed: the vehicle cancelled it \(MAV_MISSION_OPERATION_CANCELLED\) "
+        r"after 2 restarts$"
+    )
+    with pytest.raises(MissionError, match=expected):
+        upload_mission(
+            link_to(vehicle.port), mission_of(2), *VEHICLE, ack_timeout_s=0.05, item_timeout_s=0.05, retries=2
+        )
+    assert vehicle.received.count("MISSION_COUNT") == 3
 
 
 def test_upload_gives_up_after_as_many_restarts_as_retries(vehicle_factory, link_to):
