@@ -1,5 +1,7 @@
 """The scenario generator: seeded, inside its ranges, and only scenarios the validator accepts."""
 
+import dataclasses
+
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -43,3 +45,22 @@ def test_the_ranges_are_covered():
         model = Model(s)
         quanta = [model.transmit_quanta_at(n.cell)[j] for j, n in enumerate(s.nodes)]
         assert all(n.battery_quanta >= q for n, q in zip(s.nodes, quanta))
+
+
+def test_plenty_batteries_change_only_the_batteries_of_their_share_and_nothing_else():
+    wide = GeneratorSettings(plenty_battery_share=0.25)
+    changed = 0
+    for seed in range(80):
+        default, plenty = generate_scenario(seed), generate_scenario(seed, wide)
+        if default.content_hash() == plenty.content_hash():
+            continue
+        changed += 1
+        # the same field, nodes, weights and A_max: only the batteries, all of them above the default
+        same = [dataclasses.replace(n, battery_quanta=0) for n in default.nodes]
+        assert same == [dataclasses.replace(n, battery_quanta=0) for n in plenty.nodes]
+        assert (default.grid_size, default.tau, default.start) == (plenty.grid_size, plenty.tau, plenty.start)
+        model = Model(plenty)
+        for j, node in enumerate(plenty.nodes):
+            overhead = model.transmit_quanta_at(node.cell)[j]  # an update from right above the node
+            assert node.battery_quanta >= 39.5 * overhead
+    assert 8 <= changed <= 35  # about a quarter of 80

@@ -37,6 +37,11 @@ class GeneratorSettings:
     updates_per_battery: tuple[float, float] = (1.0, 40.0)
     equal_weights_share: float = 0.5  # lambda = 1/M; otherwise Dirichlet(1) weights
     paper_aoi_max_share: float = 0.3  # A_max = 50 as the paper; otherwise drawn from aoi_max
+    # This share of scenarios gets batteries of `plenty_updates_per_battery` updates instead (the
+    # paper's scenarios 3-5 hold 32-1024): drawn from a stream of its own, so a scenario it passes
+    # over is the very one the settings without it give (0: none, the default generator)
+    plenty_battery_share: float = 0.0
+    plenty_updates_per_battery: tuple[float, float] = (40.0, 1000.0)
 
     def to_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -70,9 +75,17 @@ def generate_scenario(seed: int, settings: GeneratorSettings = GeneratorSettings
     else:
         weights = [float(w) for w in rng.dirichlet(np.ones(m))]
         weights = [max(w, 1e-3) for w in weights]  # weights must be > 0
+    plenty: np.random.Generator | None = None  # the plenty batteries' own stream, where drawn
+    if s.plenty_battery_share > 0:
+        side = np.random.default_rng([seed, 0xB477])
+        if side.random() < s.plenty_battery_share:
+            plenty = side
+    plenty_lo, plenty_hi = (math.log(v) for v in s.plenty_updates_per_battery)
     nodes = []
     for j, cell in enumerate(cells):
         updates = math.exp(rng.uniform(lo, hi))
+        if plenty is not None:
+            updates = math.exp(plenty.uniform(plenty_lo, plenty_hi))
         aoi_max = (
             50 if rng.random() < s.paper_aoi_max_share else int(rng.integers(s.aoi_max[0], s.aoi_max[1] + 1))
         )
