@@ -146,6 +146,7 @@ def test_a_short_training_run_improves_g_on_held_out_scenarios(tmp_path):
         (["train", "--general", "--refit", "--out", "no-such-run"], "--refit needs --out DIR"),
         (["train", "--general", "--width", "30"], "must be a multiple of --heads 4"),
         (["train", "--general", "--ema", "1.5"], "--ema must be 0 (off) or a decay"),
+        (["train", "--general", "--expert-seconds", "-1"], "--expert-seconds must be 0"),
         (["train"], "SCENARIO to train on is required"),
         (["eval", "paper-2", "--policy", "general:nowhere.pt"], "no such general-model metadata"),
         (["eval", "paper-2", "--policy", "general:"], "expected 'general' or 'general:PATH'"),
@@ -247,3 +248,58 @@ def rows_of(run: Path) -> list[dict]:
         json.loads(line) for path in (run / "labels.jsonl", run / "dagger-1.jsonl") for line in open(path)
     ]
     return [row for row in rows if row["seed"] < VALIDATION_SEED_BASE]
+
+
+def test_the_auto_expert_labels_feasible_plans_that_say_so(tmp_path):
+    from planner.learning.general_labels import label_scenarios
+
+    seeds = [TRAIN_SEED_BASE, TRAIN_SEED_BASE + 1]
+    fixed = label_scenarios(tmp_path / "fixed.jsonl", seeds, SMALL)
+    auto = label_scenarios(tmp_path / "auto.jsonl", seeds, SMALL, expert_seconds=0.5)
+    for seed in seeds:
+        model = Model(generate_scenario(seed, SMALL))
+        assert auto[seed]["expert"] == "auto 0.5 s" and fixed[seed]["expert"] == "fixed"
+        assert model.sum_aoi(model.complete(auto[seed]["actions"])) == pytest.approx(auto[seed]["sum_aoi"])
+
+
+def test_best_labels_keep_the_least_replayed_g_per_seed_and_name_its_source():
+    from planner.learning.general_labels import best_labels
+    from planner.policies.baselines import make_policy
+    from planner.search.auto import fallback_plan
+
+    seed = TRAIN_SEED_BASE
+    model = Model(generate_scenario(seed, SMALL))
+    distance = model.complete(run_episode(model, make_policy("distance"))[1])
+    fallback = model.complete(fallback_plan(model, model.initial_state()))
+    liar = {"seed": seed, "sum_aoi": -1.0, "actions": distance, "seconds": 1.0, "expert": "liar"}
+    dagger = {"seed": seed, "prefix": [0], "sum_aoi": -2.0, "actions": fallback, "seconds": 1.0}
+    rows = best_labels([[liar, dagger]], [seed], SMALL, {"fallback": lambda m: fallback})
+    replayed = {"liar": model.sum_aoi(distance), "fallback": model.sum_aoi(fallback)}
+    # the claimed G (-1) is not trusted, DAgger's row (a prefix) is not an s(1) plan
+    assert rows[0]["sum_aoi"] == pytest.approx(min(replayed.values()))
+    assert rows[0]["expert"] == min(replayed, key=lambda name: (replayed[name], name != "liar"))
+    assert rows[0]["seconds"] >= 1.0  # what every candidate cost
+    with pytest.raises(KeyError, match=str(seed + 1)):
+        best_labels([[liar]], [seed + 1], SMALL)
+
+
+def test_dagger_with_the_auto_expert_is_never_worse_than_the_learners_own_rest(tmp_path):
+    from planner.learning.general_labels import dagger_labels
+
+    torch.manual_seed(0)
+    learner = GeneralNetwork()  # untrained: its rest is easy to beat, but must never be beaten by less
+    seeds = [TRAIN_SEED_BASE, TRAIN_SEED_BASE + 1]
+    done = dagger_labels(
+        tmp_path / "dagger.jsonl",
+        lambda model: general_episode(learner, model)[1],
+        seeds,
+        SMALL,
+        states_per_scenario=2,
+        expert_seconds=0.3,
+    )
+    rows = [row for seed in seeds for row in done[seed]]
+    assert rows
+    for row in rows:
+        model = Model(generate_scenario(row["seed"], SMALL))
+        g = model.sum_aoi(model.complete(row["prefix"] + row["actions"]))
+        assert g == pytest.approx(row["sum_aoi"]) and g <= row["learner_sum_aoi"] + 1e-9

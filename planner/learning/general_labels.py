@@ -4,6 +4,10 @@ The expert is `solve_auto`'s cheap half, with a fixed state budget so that label
 the machine: the always-feasible fallback, the best cyclic tour of the nodes (DP-scheduled), then
 the corridor local search (`planner.search.local.improve`) for `EXPERT_LOCAL_STATES` states.
 (`solve_auto(seconds=None)` itself takes 20-80 s a scenario here, too much for hundreds of them.)
+Or, with `expert_seconds` > 0, `solve_auto` itself within that much wall time a scenario
+(`auto_expert_plan`): far stronger (on 12 training scenarios at 4 s its G was 0-65% below the fixed
+expert's, median 12%), at the price of labels that depend on the machine's speed; they are data,
+kept in the run's folder.
 `label_scenarios` appends one JSON line per scenario to a file and skips the seeds it already
 holds, so an interrupted labelling resumes where it stopped.
 """
@@ -17,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.search.auto import fallback_plan
+from planner.search.auto import fallback_plan, solve_auto
 from planner.search.bounds import cost_units
 from planner.search.local import improve
 from planner.search.rows import RowBound
@@ -53,6 +57,16 @@ def expert_plan(
     return local.actions, local.sum_aoi
 
 
+def auto_expert_plan(
+    model: Model, seconds: float, state: State | None = None, seeds: Iterable[list[int]] = ()
+) -> tuple[list[int], float]:
+    """(actions from `state` (default s(1)), G from there): `solve_auto`'s best within `seconds` of
+    wall time, the plans `seeds` (from `state`: the learner's own, for DAgger) among its candidates."""
+    named = {f"seed-{index}": list(plan) for index, plan in enumerate(seeds)}
+    result = solve_auto(model, state, seconds=seconds, seeds=named or None)
+    return result.solution.actions, result.sum_aoi
+
+
 def read_label_rows(path: Path) -> list[dict]:
     """The JSON lines of `path` (a half-written last line, from an interruption, is skipped)."""
     rows: list[dict] = []
@@ -78,8 +92,10 @@ def label_scenarios(
     *,
     stop: Callable[[], bool] = lambda: False,
     progress: Callable[[dict], None] | None = None,
+    expert_seconds: float = 0.0,
 ) -> dict[int, dict]:
-    """Expert plans of the generated scenarios of `seeds`, appended to `path` (resumable)."""
+    """Expert plans of the generated scenarios of `seeds`, appended to `path` (resumable); the
+    fixed-budget expert, or `solve_auto` within `expert_seconds` a scenario where that is > 0."""
     labels = read_labels(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as out:
@@ -90,12 +106,16 @@ def label_scenarios(
                 continue
             started = time.perf_counter()
             model = Model(generate_scenario(seed, settings))
-            actions, sum_aoi = expert_plan(model)
+            if expert_seconds > 0:
+                actions, sum_aoi = auto_expert_plan(model, expert_seconds)
+            else:
+                actions, sum_aoi = expert_plan(model)
             row = {
                 "seed": seed,
                 "sum_aoi": sum_aoi,
                 "actions": actions,
                 "seconds": time.perf_counter() - started,
+                "expert": f"auto {expert_seconds:g} s" if expert_seconds > 0 else "fixed",
             }
             out.write(json.dumps(row) + "\n")
             out.flush()
@@ -131,11 +151,13 @@ def dagger_labels(
     local_states: int = DAGGER_LOCAL_STATES,
     stop: Callable[[], bool] = lambda: False,
     progress: Callable[[dict], None] | None = None,
+    expert_seconds: float = 0.0,
 ) -> dict[int, list[dict]]:
     """DAgger's labels: `play` (the learner, greedy) plays each generated scenario; from a few
     states it visits the expert plans the rest (the learner's own rest among its seeds). One JSON
     line per (scenario, state) appended to `path`: the learner's prefix (not labelled) and the
-    expert's continuation (labelled). Resumable: scenarios already in `path` are skipped."""
+    expert's continuation (labelled). Resumable: scenarios already in `path` are skipped. The
+    expert: the fixed budget of `local_states`, or `solve_auto` within `expert_seconds` if > 0."""
     done: dict[int, list[dict]] = {}
     for row in read_label_rows(path):
         done.setdefault(int(row["seed"]), []).append(row)
@@ -153,7 +175,10 @@ def dagger_labels(
             rows = []
             for index in learner_states(model, actions, states_per_scenario):
                 started = time.perf_counter()
-                rest, sum_aoi = expert_plan(model, local_states, states[index], [actions[index:]])
+                if expert_seconds > 0:
+                    rest, sum_aoi = auto_expert_plan(model, expert_seconds, states[index], [actions[index:]])
+                else:
+                    rest, sum_aoi = expert_plan(model, local_states, states[index], [actions[index:]])
                 row = {
                     "seed": seed,
                     "prefix": actions[:index],
@@ -161,6 +186,7 @@ def dagger_labels(
                     "sum_aoi": model.sum_aoi(actions[:index] + rest),
                     "learner_sum_aoi": learner_g,
                     "seconds": time.perf_counter() - started,
+                    "expert": f"auto {expert_seconds:g} s" if expert_seconds > 0 else "fixed",
                 }
                 out.write(json.dumps(row) + "\n")
                 rows.append(row)
@@ -170,3 +196,48 @@ def dagger_labels(
                 for row in rows:
                     progress(row)
     return done
+
+
+def best_labels(
+    sources: Iterable[Iterable[dict]],
+    seeds: Iterable[int],
+    settings: GeneratorSettings,
+    planners: dict[str, Callable[[Model], list[int]]] | None = None,
+) -> list[dict]:
+    """One label per seed: the plan of least G among the label rows of `sources` (s(1) plans only,
+    not DAgger's) and the plans of `planners` (name: plan from s(1), e.g. a trained model's general
+    beam: expert iteration), each replayed in the twin (G recomputed, never read from a row). A row's
+    "expert" names where its plan came from; its "seconds" is what every candidate cost. A seed
+    with no candidate at all is a KeyError naming it."""
+    offered: dict[int, list[tuple[str, list[int], float]]] = {}
+    for rows in sources:
+        for row in rows:
+            if not row.get("prefix"):
+                offered.setdefault(int(row["seed"]), []).append(
+                    (row.get("expert", "fixed"), list(row["actions"]), float(row["seconds"]))
+                )
+    best = []
+    for seed in seeds:
+        model = Model(generate_scenario(seed, settings))
+        candidates = list(offered.get(seed, []))
+        for name, plan in (planners or {}).items():
+            started = time.perf_counter()
+            actions = plan(model)
+            candidates.append((name, actions, time.perf_counter() - started))
+        if not candidates:
+            raise KeyError(f"no label and no planner for seed {seed}")
+        scored = [
+            (model.sum_aoi(model.complete(actions)), order, name)
+            for order, (name, actions, _) in enumerate(candidates)
+        ]
+        g, order, name = min(scored)  # ties: the first offered
+        best.append(
+            {
+                "seed": seed,
+                "sum_aoi": g,
+                "actions": model.complete(candidates[order][1]),
+                "seconds": sum(c[2] for c in candidates),
+                "expert": name,
+            }
+        )
+    return best

@@ -24,7 +24,7 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +59,10 @@ from twin.model import Model
 TRAIN_SEED_BASE = 1_000_000
 VALIDATION_SEED_BASE = 2_000_000
 GENERAL_RUNS_DIR = Path("runs")
+# What the general planner trains on: the generator's scenarios (the benchmark's held-out set is
+# drawn from its defaults), a quarter of them with the plenty of battery the paper's scenarios 3-5
+# have (32-1024 updates a node; the default generator's at most 40), each otherwise the same.
+TRAIN_SETTINGS = GeneratorSettings(plenty_battery_share=0.25)
 METRICS_FIELDS = ("steps", "epoch", "wall_s", "loss", "accuracy", "validation_gap", "best_gap", "phase")
 
 
@@ -94,6 +98,9 @@ class GeneralTrainConfig:
     dagger_learning_rate: float = 0.0
     """Adam's step size in the DAgger rounds (0: `learning_rate`): each round starts from the best
     network so far, which a full step size soon overfits"""
+    expert_seconds: float = 0.0
+    """0: the fixed-budget expert (tours and local search, machine-independent labels); else
+    `solve_auto` within this much wall time per scenario and per DAgger state (far stronger)"""
     width: int = 32
     """the network's units of every embedding (`GeneralConfig`)"""
     heads: int = 4
@@ -123,6 +130,7 @@ class Dataset:
     valid: torch.Tensor
     mask: torch.Tensor  # (N, 5 (M_max + 1)) feasible actions, padded numbering
     target: torch.Tensor  # (N,) the expert's action, padded numbering
+    experts: dict[str, int] = field(default_factory=dict)  # plans per rows' "expert" (unnamed: "fixed")
 
     def __len__(self) -> int:
         return int(self.target.shape[0])
@@ -165,7 +173,10 @@ def build_dataset(rows: list[dict], settings: GeneratorSettings) -> Dataset:
                 targets.append(move * width + node)
             state, _ = model.step(state, action)
     stacked = {k: torch.from_numpy(np.stack(v)) for k, v in parts.items()}
-    return Dataset(**stacked, target=torch.tensor(targets, dtype=torch.int64))
+    experts: dict[str, int] = {}
+    for row in rows:
+        experts[row.get("expert", "fixed")] = experts.get(row.get("expert", "fixed"), 0) + 1
+    return Dataset(**stacked, target=torch.tensor(targets, dtype=torch.int64), experts=experts)
 
 
 def imitation_loss(
@@ -195,7 +206,7 @@ def _seeds(base: int, count: int) -> range:
 def train_general(
     out_dir: str | Path | None = None,
     config: GeneralTrainConfig = GeneralTrainConfig(),
-    settings: GeneratorSettings = GeneratorSettings(),
+    settings: GeneratorSettings = TRAIN_SETTINGS,
     seed: int = 0,
     resume: bool = False,
     progress: bool = True,
@@ -223,6 +234,7 @@ def train_general(
             ],
             settings,
             stop=interrupt.is_set,
+            expert_seconds=config.expert_seconds,
             progress=lambda row: say(
                 f"label {row['seed']}: expert G = {row['sum_aoi']:.6g} ({row['seconds']:.1f} s)", flush=True
             ),
@@ -235,7 +247,7 @@ def train_general(
         valid_seeds = list(_seeds(VALIDATION_SEED_BASE, config.validation_scenarios))
         validation_models = [Model(generate_scenario(s, settings)) for s in valid_seeds]
         validation_g = [float(labels[s]["sum_aoi"]) for s in valid_seeds]
-        expert_seconds = sum(
+        labelling_seconds = sum(
             float(labels[s]["seconds"]) for s in [*_seeds(TRAIN_SEED_BASE, config.scenarios), *valid_seeds]
         )
         validation = (validation_models, validation_g)
@@ -243,14 +255,14 @@ def train_general(
         if refit:
             return {
                 **summary,
-                **_refit(out, train_rows, validation, config, settings, seed, run, expert_seconds),
+                **_refit(out, train_rows, validation, config, settings, seed, run, labelling_seconds),
             }
         dataset = build_dataset(train_rows, settings)
         say(
-            f"{len(dataset)} states from {len(train_rows)} expert plans ({expert_seconds:.0f} s of "
+            f"{len(dataset)} states from {len(train_rows)} expert plans ({labelling_seconds:.0f} s of "
             f"labelling in all, {label_seconds:.0f} s of it in this run)"
         )
-        summary.update(_imitate(out, dataset, validation, config, settings, seed, run, expert_seconds))
+        summary.update(_imitate(out, dataset, validation, config, settings, seed, run, labelling_seconds))
         dagger_rows: list[dict] = []
         for phase in range(1, config.dagger_rounds + 1):
             if interrupt.is_set():
@@ -263,12 +275,13 @@ def train_general(
                 settings,
                 states_per_scenario=config.dagger_states,
                 stop=interrupt.is_set,
+                expert_seconds=config.expert_seconds,
             )
             if interrupt.is_set():
                 say(f"interrupted in DAgger round {phase}'s labelling: resume with --resume --out {out}")
                 return {**summary, "interrupted": True}
             dagger_rows += [row for rows in rounds.values() for row in rows]
-            expert_seconds += sum(float(row["seconds"]) for rows in rounds.values() for row in rows)
+            labelling_seconds += sum(float(row["seconds"]) for rows in rounds.values() for row in rows)
             dataset = build_dataset(train_rows + dagger_rows, settings)
             say(f"DAgger round {phase}: {len(dagger_rows)} learner states labelled, {len(dataset)} states")
             run = (resume, interrupt, say, out / "general.pt")
@@ -281,22 +294,22 @@ def train_general(
                     settings,
                     seed,
                     run,
-                    expert_seconds,
+                    labelling_seconds,
                     phase,
                     summary["best_gap"],
                 )
             )
-        summary["label_seconds"] = expert_seconds
+        summary["label_seconds"] = labelling_seconds
     return summary
 
 
-def _refit(out, train_rows, validation, config, settings, seed, run, expert_seconds) -> dict:
+def _refit(out, train_rows, validation, config, settings, seed, run, labelling_seconds) -> dict:
     """A fresh network imitates every label in `out`: the expert's plans and every DAgger round's."""
     rounds = sorted(out.glob("dagger-*.jsonl"), key=lambda p: int(p.stem.split("-")[1]))
     dagger_rows = [row for path in rounds for row in read_label_rows(path)]
     dataset = build_dataset(train_rows + dagger_rows, settings)
     resume, interrupt, say, _ = run
-    label_seconds = expert_seconds + sum(float(row["seconds"]) for row in dagger_rows)
+    label_seconds = labelling_seconds + sum(float(row["seconds"]) for row in dagger_rows)
     say(
         f"refit on {len(dataset)} states: {len(train_rows)} expert plans and {len(dagger_rows)} DAgger "
         f"states of {len(rounds)} rounds ({label_seconds:.0f} s of labelling in all)"
@@ -318,7 +331,7 @@ def _refit(out, train_rows, validation, config, settings, seed, run, expert_seco
 
 
 def _imitate(
-    out, dataset, validation, config, settings, seed, run, expert_seconds, phase=0, best_gap=math.inf
+    out, dataset, validation, config, settings, seed, run, labelling_seconds, phase=0, best_gap=math.inf
 ) -> dict:
     """The imitation loop: gradient steps, validations, checkpoints (the module docstring). Phase 0
     imitates the expert's plans; phase r >= 1 is DAgger round r, from the best network so far;
@@ -370,16 +383,21 @@ def _imitate(
         return {
             "generator": settings.to_json(),
             "training": config.to_json(),
-            "expert": {
-                "method": "fallback + best tour + local search",
-                "local_states": EXPERT_LOCAL_STATES,
-                "dagger_local_states": DAGGER_LOCAL_STATES,
-            },
+            "expert": (
+                {"method": "solve_auto", "seconds": config.expert_seconds}
+                if config.expert_seconds > 0
+                else {
+                    "method": "fallback + best tour + local search",
+                    "local_states": EXPERT_LOCAL_STATES,
+                    "dagger_local_states": DAGGER_LOCAL_STATES,
+                }
+            )
+            | {"plans": dataset.experts},
             "dagger_round": phase,  # or "refit"
             "train_seeds": [TRAIN_SEED_BASE, TRAIN_SEED_BASE + config.scenarios],
             "validation_seeds": [VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + len(validation_models)],
             "training_states": len(dataset),
-            "label_seconds": expert_seconds,
+            "label_seconds": labelling_seconds,
             "training_steps": steps,
             "train_seconds": train_seconds,
             "validation_gap": gap,
@@ -502,6 +520,10 @@ def cmd_train_general(args) -> int:
             if value <= 0:
                 raise CheckpointError(f"--{name.replace('_', '-')} must be above 0")
             config = replace(config, **{name: value})
+    if args.expert_seconds is not None:
+        if not 0 <= args.expert_seconds <= 3600:
+            raise CheckpointError("--expert-seconds must be 0 (the fixed-budget expert) up to 3600")
+        config = replace(config, expert_seconds=args.expert_seconds)
     if args.ema is not None:
         if not 0 <= args.ema < 1:
             raise CheckpointError("--ema must be 0 (off) or a decay in (0, 1), such as 0.999")
@@ -532,6 +554,7 @@ def cmd_train_general(args) -> int:
                 "dagger_rounds": args.dagger_rounds,
                 "dagger_scenarios": args.dagger_scenarios,
                 "dagger_learning_rate": args.dagger_learning_rate,
+                "expert_seconds": args.expert_seconds,
             }
             config = GeneralTrainConfig(**{**training, **{k: v for k, v in given.items() if v is not None}})
     summary = train_general(

@@ -55,6 +55,15 @@ def add_train_arguments(parser) -> None:
         "1e-3); each round starts from the best network so far, so a smaller one (3e-4) overfits later",
     )
     parser.add_argument(
+        "--expert-seconds",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --general: the expert is `planner solve --method auto` within S seconds a scenario "
+        "(and a DAgger state) instead of the fixed-budget tours and local search (default 0: fixed); "
+        "far better plans to imitate, labels that depend on this machine's speed",
+    )
+    parser.add_argument(
         "--refit",
         action="store_true",
         help="with --general and --out DIR: train a fresh network on every label DIR already holds "
@@ -123,7 +132,8 @@ def add_train_arguments(parser) -> None:
         metavar="general|general:PATH",
         help="start from the general planner (the shipped model, or a checkpoint of `planner train "
         "--general`): before the first step the per-field network is pre-trained on the general "
-        "model's greedy plan on this field (its cost-to-go and a margin toward its actions) until it "
+        "planner's plan on this field (as --policy general flies it; its cost-to-go and a margin toward "
+        "its actions) until it "
         "plays it, then trains as usual with that plan as a demonstration (DQfD), replaced by any "
         "training episode that beats it; the run's metadata records the init and each demonstration",
     )
