@@ -35,6 +35,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import math
 import os
 import statistics
 import sys
@@ -55,7 +56,7 @@ from planner.learning.general import (  # noqa: E402
     StateEncoder,
     greedy_general_action,
 )
-from planner.learning.general_beam import general_beam  # noqa: E402
+from planner.learning.general_beam import general_beam, polished  # noqa: E402
 from planner.policies.base import run_episode  # noqa: E402
 from planner.policies.baselines import DistancePolicy, RandomWalkPolicy  # noqa: E402
 from planner.policies.evaluate import evaluate  # noqa: E402
@@ -102,9 +103,10 @@ def read_references(paths: list[str]) -> dict[str, dict]:
     return merged
 
 
-def measure_beams(model: Model, policy: GeneralPolicy, widths: list[int]) -> dict:
+def measure_beams(model: Model, policy: GeneralPolicy, widths: list[int], polish: int = 0) -> dict:
     """The beam's G and planning seconds at each width (the encoder's tables built once, as a
-    policy holds them)."""
+    policy holds them); with `polish`, also G and CPU seconds (beam and search) after that many
+    states of local search around each beam's plan (`--policy general --general-polish`)."""
     encoder = StateEncoder(model)
     row: dict = {}
     for width in widths:
@@ -114,6 +116,9 @@ def measure_beams(model: Model, policy: GeneralPolicy, widths: list[int]) -> dic
         row[f"beam{width}_cpu_seconds"] = time.thread_time() - cpu_started
         row[f"general_beam{width}"] = plan.sum_aoi
         row[f"beam{width}_from"] = plan.source
+        if polish:
+            row[f"general_polish{width}"] = polished(model, plan, polish).sum_aoi
+            row[f"polish{width}_cpu_seconds"] = time.thread_time() - cpu_started
     return row
 
 
@@ -207,6 +212,13 @@ def main() -> int:
         help="best known, lower bound, distance and random from these earlier CSVs of this bench",
     )
     parser.add_argument(
+        "--polish",
+        type=int,
+        default=0,
+        metavar="STATES",
+        help="with --beam: each beam's plan also after STATES states of local search (--general-polish)",
+    )
+    parser.add_argument(
         "--encode-per-state",
         action="store_true",
         help="with --beam: the largest fields' planning time also with encode one state at a time",
@@ -237,6 +249,8 @@ def main() -> int:
             for w in args.beam
             for f in (f"general_beam{w}", f"beam{w}_seconds", f"beam{w}_cpu_seconds", f"beam{w}_from")
         ]
+        if args.polish:
+            beam_fields += [f for w in args.beam for f in (f"general_polish{w}", f"polish{w}_cpu_seconds")]
         with open(out, "w", newline="") as f:
             writer = csv.DictWriter(f, FIELDS + tuple(beam_fields))
             writer.writeheader()
@@ -254,7 +268,7 @@ def main() -> int:
                     }
                 else:
                     measured = measure(model, policy, args.plan_seconds, args.rank_bound_only)
-                row = {"set": kind, **measured, **measure_beams(model, policy, args.beam)}
+                row = {"set": kind, **measured, **measure_beams(model, policy, args.beam, args.polish)}
                 rows.append(row)
                 writer.writerow(row)
                 f.flush()
@@ -266,14 +280,15 @@ def main() -> int:
                     f"random {row['random']:9.6g}  gap {100 * gap:5.1f}%"
                     + "".join(
                         f"  beam{w} {row[f'general_beam{w}']:9.6g} ({row[f'beam{w}_seconds']:.2f} s)"
+                        + (f" polished {row[f'general_polish{w}']:9.6g}" if args.polish else "")
                         for w in args.beam
                     ),
                     flush=True,
                 )
         report(rows)
-        report_beams(rows, args.beam)
+        report_beams(rows, args.beam, args.polish)
     if args.beam:
-        worst_case_plan_seconds(policy, args.beam, per_state=args.encode_per_state)
+        worst_case_plan_seconds(policy, args.beam, per_state=args.encode_per_state, polish=args.polish)
     baselines = (
         (
             "the general beam's plan followed (on plan; planned in reset, untimed)",
@@ -296,24 +311,39 @@ def main() -> int:
 
 
 def reference_of(row: dict, plans: dict) -> float:
-    """The best known G of a row's scenario: its (least) best known or the stored best plan's."""
-    return min(float(row["best_known"]), plans.get(row["scenario"], {}).get("sum_aoi", float("inf")))
+    """The best known G of a row's scenario: the least of its (least) best known, the stored best
+    plan's and every plan the row measured (a plan below the stored reference is the best known
+    now: its gap is 0, never negative)."""
+    measured = [
+        float(v) for k, v in row.items() if k == "general" or k.startswith(("general_beam", "general_polish"))
+    ]
+    stored = plans.get(row["scenario"], {}).get("sum_aoi", float("inf"))
+    return min([float(row["best_known"]), stored, *measured])
 
 
-def report_beams(rows: list[dict], widths: list[int]) -> None:
+def report_beams(rows: list[dict], widths: list[int], polish: int = 0) -> None:
     """Per width: gaps, against the greedy rollout, the presets' targets, planning time."""
     plans = json.loads(BEST_PLANS.read_text())
     for kind in ("held-out", "preset"):
         chosen = [r for r in rows if r["set"] == kind]
         if not chosen:
             continue
-        for column in ["general"] + [f"general_beam{w}" for w in widths]:
+        polished_columns = [f"general_polish{w}" for w in widths] if polish else []
+        for column in ["general"] + [f"general_beam{w}" for w in widths] + polished_columns:
             gaps = [100 * (float(r[column]) / reference_of(r, plans) - 1) for r in chosen]
             line = (
                 f"{kind} ({len(chosen)}) {column:15}: mean gap {np.mean(gaps):6.2f}%, "
                 f"median {np.median(gaps):6.2f}%"
             )
-            if column != "general":
+            if column.startswith("general_polish"):
+                cpu = [float(r[f"polish{column.removeprefix('general_polish')}_cpu_seconds"]) for r in chosen]
+                worst = sorted(zip(gaps, (r["scenario"] for r in chosen)), reverse=True)[:5]
+                line += (
+                    f" (after {polish:,} states of local search); plan CPU s (beam and search) mean "
+                    f"{np.mean(cpu):.3f}, p99 {np.percentile(cpu, 99):.3f}, max {max(cpu):.3f}; worst "
+                    + ", ".join(f"{name} {gap:.1f}%" for gap, name in worst)
+                )
+            elif column != "general":
                 width = column.removeprefix("general_beam")
                 better = sum(r[column] < r["general"] * (1 - TIE) for r in chosen)
                 worse = sum(r[column] > r["general"] * (1 + TIE) for r in chosen)
@@ -331,7 +361,12 @@ def report_beams(rows: list[dict], widths: list[int]) -> None:
                     f"(CPU mean {np.mean(cpu):.3f}, p99 {np.percentile(cpu, 99):.3f}); "
                     "worst " + ", ".join(f"{name} {gap:.1f}%" for gap, name in worst)
                 )
-            print(line)
+            stored = [
+                min(float(r["best_known"]), plans.get(r["scenario"], {}).get("sum_aoi", math.inf))
+                for r in chosen
+            ]
+            below = sum(float(r[column]) < ref * (1 - TIE) for r, ref in zip(chosen, stored))
+            print(line + f"; below the stored reference on {below}")
             if kind == "preset":
                 one_two = [r for r in chosen if r["scenario"].startswith(("paper-1", "paper-2"))]
                 optimal = sum(float(r[column]) <= reference_of(r, plans) * (1 + TIE) for r in one_two)
@@ -361,7 +396,7 @@ class PerStateEncoder(StateEncoder):
 
 
 def worst_case_plan_seconds(
-    policy: GeneralPolicy, widths: list[int], fields: int = 5, per_state: bool = False
+    policy: GeneralPolicy, widths: list[int], fields: int = 5, per_state: bool = False, polish: int = 0
 ) -> None:
     """The beam's planning time on 8-node 20 x 20 generated fields with tau = 150; `per_state`:
     also with `PerStateEncoder`, each field planned both ways in turn."""
@@ -381,6 +416,16 @@ def worst_case_plan_seconds(
                 seconds[name].append(time.perf_counter() - started)
                 cpu[name].append(time.thread_time() - cpu_started)
             assert all(plan == plans[0] for plan in plans), "the encoders' beams plan alike"
+        if polish:
+            polish_cpu = []
+            for model in models:
+                cpu_started = time.thread_time()
+                polished(model, general_beam(policy._forward, model, width), polish)
+                polish_cpu.append(time.thread_time() - cpu_started)
+            print(
+                f"beam {width} and {polish:,} states of local search: plan CPU seconds on {fields} 8-node "
+                f"20 x 20 fields at tau 150: mean {np.mean(polish_cpu):.3f}, max {max(polish_cpu):.3f}"
+            )
         for name, _ in encoders:
             print(
                 f"beam {width}{name}: plan seconds on {fields} 8-node 20 x 20 fields at tau 150: mean "
@@ -393,7 +438,7 @@ def worst_case_plan_seconds(
 def report(rows: list[dict]) -> None:
     held = [r for r in rows if r["set"] == "held-out"]
     if held:
-        gaps = [r["general"] / r["best_known"] - 1 for r in held]
+        gaps = [r["general"] / reference_of(r, {}) - 1 for r in held]
         print(
             f"held-out ({len(held)}): mean gap to best known {100 * np.mean(gaps):.2f}% (target <= 5%), "
             f"median {100 * np.median(gaps):.2f}%, max {100 * max(gaps):.2f}%; beats distance on "

@@ -120,9 +120,10 @@ def test_the_policy_follows_its_beam_plan_and_the_greedy_network_off_it():
 
 def test_the_cli_plans_with_the_general_beam_and_refuses_a_bad_width(capsys):
     code, out, _ = run(capsys, "eval", "paper-1-y5", "--policy", "general", "--json")
-    assert code == 0 and json.loads(out)["sum_aoi_mean"] == 14  # the beam's (optimal); greedy: 17
-    code, out, _ = run(capsys, "eval", "paper-1-y5", "--policy", "general", "--general-beam", "1", "--json")
-    assert code == 0 and json.loads(out)["sum_aoi_mean"] == 17
+    assert code == 0 and json.loads(out)["sum_aoi_mean"] == 14  # the plan's (optimal); greedy: 16
+    greedy = ["--general-beam", "1", "--general-polish", "0", "--json"]
+    code, out, _ = run(capsys, "eval", "paper-1-y5", "--policy", "general", *greedy)
+    assert code == 0 and json.loads(out)["sum_aoi_mean"] == 16
     result = subprocess.run(
         [
             sys.executable,
@@ -158,3 +159,29 @@ def test_the_rank_bound_of_a_few_rows_is_the_rank_bound():
             np.testing.assert_array_equal(
                 bound.rank_of_rows(slot, cell, aoi, battery), bound.rank(slot, cell, aoi, battery)
             )
+
+
+def test_the_polished_plan_is_flown_and_never_worse_than_the_beams():
+    import torch
+
+    from planner.learning.general import GeneralNetwork
+
+    torch.manual_seed(0)
+    untrained = GeneralNetwork()  # a poor plan: room for the local search
+    forward = NumpyGeneralNetwork(untrained)
+    better = 0
+    for seed in range(6):
+        model = small_model(seed)
+        beam = general_beam(forward, model, 4)
+        policy = GeneralPolicy(untrained, {}, beam_width=4, polish_states=3000)
+        g, actions = run_episode(model, policy)  # flown in the checked twin
+        assert (g, actions) == (policy.plan.sum_aoi, policy.plan.actions)
+        assert g <= beam.sum_aoi and policy.plan.candidates["local search"] == g
+        better += g < beam.sum_aoi
+    assert better > 0  # the search does find better plans than the beam's
+
+
+def test_a_negative_or_absurd_polish_is_refused_in_one_line(capsys):
+    for value in ("-1", "100000000000"):
+        code, _, err = run(capsys, "eval", "paper-2", "--policy", "general", "--general-polish", value)
+        assert code == 2 and "--general-polish" in err and err.strip().count("\n") == 0

@@ -202,17 +202,27 @@ def plan_auto(model: Model, plan_seconds: float | None, log, general_beam: int =
     return policy.last
 
 
+MAX_GENERAL_POLISH = 10_000_000  # local-search states: minutes of planning; more is a mistake
+
+
 def make_cli_policy(
     name: str,
     model: Model,
     plan_seconds: float | None = None,
     log=None,
     general_beam: int = DEFAULT_GENERAL_BEAM,
+    general_polish: int = 0,
     **kwargs,
 ):
     """A policy from its CLI name: auto, distance, random, exact, beam, dqn (the shipped model), dqn:PATH,
-    general (the shipped general model, planning with its beam of `general_beam` states), general:PATH."""
+    general (the shipped general model, planning with its beam of `general_beam` states, then
+    `general_polish` states of local search), general:PATH."""
     _check_general_beam(general_beam)  # whichever policy: a bad option is a mistake
+    if not 0 <= general_polish <= MAX_GENERAL_POLISH:
+        raise UsageError(
+            f"--general-polish must be a whole number of local-search states from 0 (the general "
+            f"beam's plan as it is) to {MAX_GENERAL_POLISH:,} (minutes), got {general_polish}"
+        )
     if name == "auto":
         from planner.search.auto import DEFAULT_PLAN_SECONDS
 
@@ -225,7 +235,7 @@ def make_cli_policy(
     if name == "general" or name.startswith("general:"):
         from planner.learning.general import make_general_policy
 
-        return make_general_policy(name, general_beam)
+        return make_general_policy(name, general_beam, general_polish)
     from planner.policies.baselines import make_policy
 
     try:
@@ -238,7 +248,9 @@ def cmd_eval(args) -> int:
     from planner.policies.evaluate import DEFAULT_EPISODES, evaluate
 
     model = Model(load_scenario(args.scenario))
-    policy = make_cli_policy(args.policy, model, args.plan_seconds, _stderr_log, args.general_beam)
+    policy = make_cli_policy(
+        args.policy, model, args.plan_seconds, _stderr_log, args.general_beam, args.general_polish
+    )
     episodes = args.episodes or DEFAULT_EPISODES.get(args.policy, 1)
     bar = None
     if episodes > 1 and not args.json:
@@ -339,7 +351,12 @@ def cmd_fly(args) -> int:
     for line in snapped_nodes(model.scenario):
         log(f"-- {line}")
     policy = make_cli_policy(
-        args.policy or default_fly_policy(model), model, args.plan_seconds, log, args.general_beam
+        args.policy or default_fly_policy(model),
+        model,
+        args.plan_seconds,
+        log,
+        args.general_beam,
+        args.general_polish,
     )
     _plan_before_flight(model, policy, args.seed, log)
     with ExitStack() as stack:
@@ -447,7 +464,9 @@ def cmd_plan(args) -> int:
     model = Model(load_scenario(args.scenario))
     for line in snapped_nodes(model.scenario):
         print(line)
-    policy = make_cli_policy(args.policy, model, args.plan_seconds, _stderr_log, args.general_beam)
+    policy = make_cli_policy(
+        args.policy, model, args.plan_seconds, _stderr_log, args.general_beam, args.general_polish
+    )
     _plan_before_flight(model, policy, args.seed, _stderr_log)
     sum_aoi, actions = run_episode(model, policy, seed=args.seed)
     origin = grid_origin(model.scenario, args.home)

@@ -18,7 +18,7 @@ from planner.cli.commands import (
     cmd_solve,
 )
 from planner.experiments.reproduce import FIGURES as REPRODUCE_FIGURES
-from planner.learning import DEFAULT_GENERAL_BEAM
+from planner.learning import DEFAULT_GENERAL_BEAM, DEFAULT_GENERAL_POLISH
 from planner.learning.train_args import add_train_arguments
 from planner.search.bounds import RELAXED_TABLE_ENTRIES as SEARCH_ENTRIES
 from planner.search.lower_bound import DEFAULT_STATE_BUDGET as LOWER_BOUND_STATES
@@ -68,6 +68,18 @@ def _add_general_beam(p: argparse.ArgumentParser) -> None:
         help="states per slot of the general planner's beam (--policy general, and auto's general "
         f"candidate; default {DEFAULT_GENERAL_BEAM}): the best of two beams guided by the network "
         "and its greedy rollout, planned before the first slot; 1: the network's greedy rollout",
+    )
+
+
+def _add_general_polish(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--general-polish",
+        type=int,
+        default=DEFAULT_GENERAL_POLISH,
+        metavar="STATES",
+        help="with --policy general: states of local search around the general beam's plan before the "
+        f"first slot (default {DEFAULT_GENERAL_POLISH:,}, deterministic, about 0.3 s on average); 0: "
+        "the beam's plan as it is",
     )
 
 
@@ -246,6 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="auto", metavar="POLICY", help=POLICY_HELP)
     _add_plan_seconds(p)
     _add_general_beam(p)
+    _add_general_polish(p)
     p.add_argument(
         "--episodes",
         type=int,
@@ -426,6 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=None, metavar="POLICY", help=POLICY_HELP)
     _add_plan_seconds(p)
     _add_general_beam(p)
+    _add_general_polish(p)
     p.add_argument(
         "--mode",
         choices=["guided", "mission"],
@@ -494,6 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="auto", metavar="POLICY", help=POLICY_HELP)
     _add_plan_seconds(p)
     _add_general_beam(p)
+    _add_general_polish(p)
     p.add_argument(
         "--out",
         required=True,

@@ -574,28 +574,35 @@ def general_episode(
 
 
 class GeneralPolicy:
-    """The general network's policy (name "general"), on any scenario. With `beam_width` 1 it
-    plays the network greedily; wider, `reset` plans with `general_beam` from s(1) and `act`
-    follows that plan while the state is the one it predicted, and decides by the network's
-    greedy action wherever the vehicle is off it (a decision per slot, no replanning)."""
+    """The general network's policy (name "general"), on any scenario. With `beam_width` 1 and no
+    `polish_states` it plays the network greedily; else `reset` plans with `general_beam` from s(1)
+    (width 1: the greedy rollout), then `polish_states` states of local search around that plan
+    (`planner.search.local.improve`, deterministic), and `act` follows the plan while the state is
+    the one it predicted, and decides by the network's greedy action wherever the vehicle is off it
+    (a decision per slot, no replanning)."""
 
     name = "general"
 
-    def __init__(self, network: GeneralNetwork, metadata: dict, beam_width: int = 1):
+    def __init__(self, network: GeneralNetwork, metadata: dict, beam_width: int = 1, polish_states: int = 0):
         if beam_width < 1:
             raise ValueError(f"the general beam's width must be at least 1, got {beam_width}")
+        if polish_states < 0:
+            raise ValueError(f"the general plan's local search states must be 0 or more, got {polish_states}")
         self.network = network.eval()
         self.metadata = metadata
         self.beam_width = beam_width
+        self.polish_states = polish_states
         self._forward = NumpyGeneralNetwork(self.network)  # a decision in a fraction of torch's time
         self._encoder: StateEncoder | None = None
         self.plan = None  # the latest `BeamPlan` (beam_width > 1)
         self._plan_states: list[State] = []  # the states it predicts, s(1)..s(tau + 1)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path = SHIPPED_GENERAL, beam_width: int = 1) -> GeneralPolicy:
+    def from_checkpoint(
+        cls, path: str | Path = SHIPPED_GENERAL, beam_width: int = 1, polish_states: int = 0
+    ) -> GeneralPolicy:
         network, metadata = load_general(path)
-        return cls(network, metadata, beam_width)
+        return cls(network, metadata, beam_width, polish_states)
 
     def reset(self, model: Model, seed: int | None = None) -> None:
         stale = self._encoder is None or self._encoder.model is not model
@@ -604,11 +611,14 @@ class GeneralPolicy:
         if not self._forward.is_current(self.network):  # trained since: the new weights
             self._forward = NumpyGeneralNetwork(self.network)
             stale = True
-        if self.beam_width > 1 and (stale or self.plan is None):  # deterministic: one plan per model
-            from planner.learning.general_beam import general_beam  # it builds on this module
+        planned = self.beam_width > 1 or self.polish_states > 0
+        if planned and (stale or self.plan is None):  # deterministic: one plan per model
+            from planner.learning.general_beam import general_beam, polished  # they build on this module
 
             assert self._encoder is not None
             self.plan = general_beam(self._forward, model, self.beam_width, encoder=self._encoder)
+            if self.polish_states > 0:
+                self.plan = polished(model, self.plan, self.polish_states)
             self._plan_states = model.rollout(self.plan.actions)[0]
 
     def act(self, state: State) -> int:
@@ -662,16 +672,17 @@ def load_general(path: str | Path) -> tuple[GeneralNetwork, dict]:
     return network.eval(), metadata
 
 
-def make_general_policy(spec: str, beam_width: int = 1) -> GeneralPolicy:
+def make_general_policy(spec: str, beam_width: int = 1, polish_states: int = 0) -> GeneralPolicy:
     """`general` (the shipped model) or `general:PATH` (a checkpoint of `planner train --general`),
-    planning with a beam of `beam_width` states per slot (1: the greedy rollout)."""
+    planning with a beam of `beam_width` states per slot (1: the greedy rollout), then
+    `polish_states` states of local search around its plan (0: none)."""
     if spec == "general":
         if not SHIPPED_GENERAL.exists():
             raise CheckpointError(
                 f"no shipped general model ({SHIPPED_GENERAL}); train one with `planner train --general`"
             )
-        return GeneralPolicy.from_checkpoint(SHIPPED_GENERAL, beam_width)
+        return GeneralPolicy.from_checkpoint(SHIPPED_GENERAL, beam_width, polish_states)
     prefix = "general:"
     if not spec.startswith(prefix) or not spec[len(prefix) :]:
         raise CheckpointError(f"policy {spec!r}: expected 'general' or 'general:PATH' to a checkpoint")
-    return GeneralPolicy.from_checkpoint(spec[len(prefix) :], beam_width)
+    return GeneralPolicy.from_checkpoint(spec[len(prefix) :], beam_width, polish_states)

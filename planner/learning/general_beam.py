@@ -38,6 +38,7 @@ from planner.learning import DEFAULT_GENERAL_BEAM
 from planner.learning.general import GeneralNetwork, StateEncoder, general_episode
 from planner.learning.general_numpy import NumpyGeneralNetwork
 from planner.search.bounds import LowerBound, cost_units
+from planner.search.local import improve
 from planner.search.solver import backtrack_actions
 from twin.model import Model, State
 
@@ -54,7 +55,7 @@ class BeamPlan:
 
     sum_aoi: float
     actions: list[int]
-    source: str  # which found it: "greedy", "probability" or "bound" (ties: the first of these)
+    source: str  # which found it: "greedy", "probability", "bound" (ties: the first), "local search"
     candidates: dict[str, float]  # each one's G
 
 
@@ -93,6 +94,18 @@ def general_beam(
         if g < best.sum_aoi:
             best = BeamPlan(g, actions, rank_by, best.candidates)
     return best
+
+
+def polished(model: Model, plan: BeamPlan, states: int) -> BeamPlan:
+    """`plan` (from s(1)) after `states` states of `auto`'s local search around it (deterministic:
+    `planner.search.local.improve` with a state budget), or `plan` itself where that finds nothing
+    better; its G replayed in the checked twin either way."""
+    local = improve(model, model.initial_state(), plan.actions, state_budget=states)
+    candidates = {**plan.candidates, "local search": local.sum_aoi}
+    g = _replayed(model, model.initial_state(), local.actions)
+    if g < plan.sum_aoi - 1e-9 * max(1.0, abs(plan.sum_aoi)):
+        return BeamPlan(g, list(local.actions), "local search", candidates)
+    return BeamPlan(plan.sum_aoi, plan.actions, plan.source, candidates)
 
 
 def ranked_beam(
