@@ -10,6 +10,7 @@ import pytest
 import torch
 from test_cli import run
 
+from planner.learning import DEFAULT_GENERAL_BEAM, DEFAULT_GENERAL_POLISH
 from planner.learning.dqn import greedy_episode
 from planner.learning.general import ENCODING_VERSION, GeneralNetwork, GeneralPolicy, save_general
 from planner.learning.train import INIT_PRETRAIN_STEPS, train
@@ -26,15 +27,17 @@ def general_model(tmp_path):
     return network, save_general(tmp_path / "general.pt", network, {"training_steps": 0})
 
 
-def train_init(out, path, **kwargs):
-    """A short paper-2 run from the general checkpoint at `path` (no certificate: fast)."""
+def train_init(out, path, bound=(82.0, False), **kwargs):
+    """A short paper-2 run from the general checkpoint at `path` (no certificate: fast). 82 is
+    paper-2's optimum, passed as known but not proven: a proven one stops the run at once, as the
+    untrained network's beam already plays it."""
     return train(
         "paper-2",
         out_dir=out,
         progress=False,
         certify=False,
         init=f"general:{path}",
-        bound=(82.0, True),
+        bound=bound,
         **kwargs,
     )
 
@@ -46,7 +49,13 @@ def metrics_rows(out):
 
 def test_init_general_starts_from_the_general_models_plan_and_records_it(tmp_path, general_model):
     network, path = general_model
-    general_g, _ = run_episode(Model(PRESETS["paper-2"]), GeneralPolicy(network, {}))
+    # the general planner's plan, as --policy general flies it: beam and local search, never worse than
+    # its greedy rollout
+    model = Model(PRESETS["paper-2"])
+    general_g, _ = run_episode(
+        model, GeneralPolicy(network, {}, DEFAULT_GENERAL_BEAM, DEFAULT_GENERAL_POLISH)
+    )
+    assert general_g <= run_episode(model, GeneralPolicy(network, {}))[0]
     out = tmp_path / "run"
     result = train_init(out, path, steps=128)
     init = json.loads((out / "dqn.json").read_text())["init"]
@@ -107,12 +116,17 @@ def test_episodes_give_the_cheapest_ended_episode_below_the_demonstration():
     assert episodes.step(np.array([7, 8, 9]), np.array([-10.0, -11.0, -7.0]), np.ones(3, bool), 10.0) is None
 
 
-def test_a_better_training_episode_replaces_the_demonstration_and_resume_keeps_it(tmp_path, general_model):
+def test_a_better_training_episode_replaces_the_demonstration_and_resume_keeps_it(
+    tmp_path, general_model, monkeypatch
+):
     from test_cli import PAPER_2_OPTIMUM
 
     from planner.learning.train import _Run
     from planner.policies.simulate import parse_actions
 
+    # the untrained network's greedy rollout as the init plan: its beam already finds paper-2's optimum
+    monkeypatch.setattr("planner.learning.DEFAULT_GENERAL_BEAM", 1)
+    monkeypatch.setattr("planner.learning.DEFAULT_GENERAL_POLISH", 0)
     _, path = general_model
     model = Model(PRESETS["paper-2"])
     out = tmp_path / "run"

@@ -159,7 +159,9 @@ def demo_plan(model: Model, source: str) -> tuple[list[int], float]:
 
 @dataclass(frozen=True)
 class InitPlan:
-    """What `--init general` distils into the per-field network: the general model's greedy plan."""
+    """What `--init general` distils into the per-field network: the general planner's plan, as
+    `--policy general` flies it (its beam of `DEFAULT_GENERAL_BEAM` states per slot, then
+    `DEFAULT_GENERAL_POLISH` states of local search)."""
 
     spec: str  # "general" or "general:PATH"
     model_path: str
@@ -169,13 +171,15 @@ class InitPlan:
 
 
 def general_init_plan(model: Model, spec: str) -> InitPlan:
-    """The general model's (`spec`: "general" or "general:PATH") greedy plan on `model`'s field; a
-    one-line CheckpointError where the model is missing or of another encoding version."""
+    """The general planner's (`spec`: "general" or "general:PATH") plan on `model`'s field, as
+    `--policy general` flies it (never worse than the network's greedy rollout); a one-line
+    CheckpointError where the model is missing or of another encoding version."""
     started = time.perf_counter()  # the import too: a run from scratch never pays it
+    from planner import learning
     from planner.learning.general import make_general_policy
     from planner.policies.base import run_episode
 
-    policy = make_general_policy(spec)
+    policy = make_general_policy(spec, learning.DEFAULT_GENERAL_BEAM, learning.DEFAULT_GENERAL_POLISH)
     sum_aoi, actions = run_episode(model, policy)
     return InitPlan(spec, policy.metadata["path"], list(actions), sum_aoi, time.perf_counter() - started)
 
