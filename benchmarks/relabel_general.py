@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner.learning.general import load_general  # noqa: E402
-from planner.learning.general_beam import general_beam  # noqa: E402
+from planner.learning.general_beam import general_beam, polished  # noqa: E402
 from planner.learning.general_labels import best_labels, read_label_rows  # noqa: E402
 from planner.learning.general_numpy import NumpyGeneralNetwork  # noqa: E402
 from planner.learning.general_train import TRAIN_SEED_BASE, TRAIN_SETTINGS, VALIDATION_SEED_BASE  # noqa: E402
@@ -39,6 +39,9 @@ def main() -> int:
     parser.add_argument("--from", dest="sources", nargs="+", required=True, metavar="FILE")
     parser.add_argument("--beam-model", default=None, metavar="PATH", help="a general checkpoint")
     parser.add_argument("--beam", type=int, default=16, metavar="WIDTH")
+    parser.add_argument(
+        "--polish", type=int, default=0, metavar="STATES", help="the beam's plan after this much local search"
+    )
     parser.add_argument("--scenarios", type=int, default=200)
     parser.add_argument("--validation", type=int, default=32)
     args = parser.parse_args()
@@ -47,7 +50,14 @@ def main() -> int:
     planners = {}
     if args.beam_model:
         forward = NumpyGeneralNetwork(load_general(args.beam_model)[0])
-        planners[f"general beam {args.beam}"] = lambda model: general_beam(forward, model, args.beam).actions
+        if args.polish:
+            planners[f"general beam {args.beam} + {args.polish} states"] = lambda model: (
+                polished(model, general_beam(forward, model, args.beam), args.polish).actions
+            )
+        else:
+            planners[f"general beam {args.beam}"] = lambda model: (
+                general_beam(forward, model, args.beam).actions
+            )
     sources = [read_label_rows(Path(source)) for source in args.sources]
     started = time.perf_counter()
     try:
