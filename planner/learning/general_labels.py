@@ -5,9 +5,10 @@ the machine: the always-feasible fallback, the best cyclic tour of the nodes (DP
 the corridor local search (`planner.search.local.improve`) for `EXPERT_LOCAL_STATES` states.
 (`solve_auto(seconds=None)` itself takes 20-80 s a scenario here, too much for hundreds of them.)
 Or, with `expert_seconds` > 0, `solve_auto` itself within that much wall time a scenario
-(`auto_expert_plan`): far stronger (on 12 training scenarios at 4 s its G was 0-65% below the fixed
-expert's, median 12%), at the price of labels that depend on the machine's speed; they are data,
-kept in the run's folder.
+(`auto_expert_plan`): stronger on average (at 4 s, on the 232 scenarios of the model before it:
+5.2% below the fixed expert's G, median 2.6%, though above it on 47), at the price of labels that
+depend on the machine's speed; they are data, kept in the run's folder, and `best_labels` keeps
+the better of several experts' plans per scenario.
 `label_scenarios` appends one JSON line per scenario to a file and skips the seeds it already
 holds, so an interrupted labelling resumes where it stopped.
 """
