@@ -68,6 +68,20 @@ def auto_expert_plan(
     return result.solution.actions, result.sum_aoi
 
 
+def labelled_plan(
+    model: Model,
+    expert_seconds: float,
+    local_states: int = EXPERT_LOCAL_STATES,
+    state: State | None = None,
+    seeds: Iterable[list[int]] = (),
+) -> tuple[list[int], float, str]:
+    """(actions, G, the expert's name for the label row): `solve_auto` within `expert_seconds` where
+    that is > 0, else the fixed-budget expert with `local_states` of local search."""
+    if expert_seconds > 0:
+        return (*auto_expert_plan(model, expert_seconds, state, seeds), f"auto {expert_seconds:g} s")
+    return (*expert_plan(model, local_states, state, seeds), "fixed")
+
+
 def read_label_rows(path: Path) -> list[dict]:
     """The JSON lines of `path` (a half-written last line, from an interruption, is skipped)."""
     rows: list[dict] = []
@@ -107,16 +121,13 @@ def label_scenarios(
                 continue
             started = time.perf_counter()
             model = Model(generate_scenario(seed, settings))
-            if expert_seconds > 0:
-                actions, sum_aoi = auto_expert_plan(model, expert_seconds)
-            else:
-                actions, sum_aoi = expert_plan(model)
+            actions, sum_aoi, expert = labelled_plan(model, expert_seconds)
             row = {
                 "seed": seed,
                 "sum_aoi": sum_aoi,
                 "actions": actions,
                 "seconds": time.perf_counter() - started,
-                "expert": f"auto {expert_seconds:g} s" if expert_seconds > 0 else "fixed",
+                "expert": expert,
             }
             out.write(json.dumps(row) + "\n")
             out.flush()
@@ -176,10 +187,9 @@ def dagger_labels(
             rows = []
             for index in learner_states(model, actions, states_per_scenario):
                 started = time.perf_counter()
-                if expert_seconds > 0:
-                    rest, sum_aoi = auto_expert_plan(model, expert_seconds, states[index], [actions[index:]])
-                else:
-                    rest, sum_aoi = expert_plan(model, local_states, states[index], [actions[index:]])
+                rest, sum_aoi, expert = labelled_plan(
+                    model, expert_seconds, local_states, states[index], [actions[index:]]
+                )
                 row = {
                     "seed": seed,
                     "prefix": actions[:index],
@@ -187,7 +197,7 @@ def dagger_labels(
                     "sum_aoi": model.sum_aoi(actions[:index] + rest),
                     "learner_sum_aoi": learner_g,
                     "seconds": time.perf_counter() - started,
-                    "expert": f"auto {expert_seconds:g} s" if expert_seconds > 0 else "fixed",
+                    "expert": expert,
                 }
                 out.write(json.dumps(row) + "\n")
                 rows.append(row)

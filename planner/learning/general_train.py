@@ -24,6 +24,7 @@ import csv
 import json
 import math
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -173,9 +174,7 @@ def build_dataset(rows: list[dict], settings: GeneratorSettings) -> Dataset:
                 targets.append(move * width + node)
             state, _ = model.step(state, action)
     stacked = {k: torch.from_numpy(np.stack(v)) for k, v in parts.items()}
-    experts: dict[str, int] = {}
-    for row in rows:
-        experts[row.get("expert", "fixed")] = experts.get(row.get("expert", "fixed"), 0) + 1
+    experts = dict(Counter(row.get("expert", "fixed") for row in rows))
     return Dataset(**stacked, target=torch.tensor(targets, dtype=torch.int64), experts=experts)
 
 
