@@ -270,22 +270,23 @@ def test_upload_restarts_when_the_acknowledgement_is_lost(vehicle_factory, link_
     assert vehicle.received.count("MISSION_COUNT") == 2
 
 
-def test_upload_restarts_when_the_vehicle_falls_silent_mid_transfer(vehicle_factory, link_to):
-    vehicle = vehicle_factory(give_up_after=2)
+@pytest.mark.parametrize(
+    "script, items_before_restart",
+    [
+        ({"give_up_after": 2}, 3),  # it falls silent: the ground waits, then restarts
+        # ArduPilot cancels an upload after 8 s without an item (a lossy link): the ground restarts it
+        ({"cancel_after": 1}, 2),
+    ],
+    ids=["falls-silent", "cancels"],
+)
+def test_upload_restarts_when_the_vehicle_gives_up_mid_transfer(
+    vehicle_factory, link_to, script, items_before_restart
+):
+    vehicle = vehicle_factory(**script)
     items = mission_of(3)
     upload_mission(link_to(vehicle.port), items, *VEHICLE, ack_timeout_s=0.05, item_timeout_s=0.05, retries=3)
     assert (vehicle.uploads, vehicle.mission) == (1, items)
-    first_try = ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * 3
-    assert vehicle.received == first_try + ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * len(items)
-
-
-def test_upload_restarts_when_the_vehicle_cancels_it_mid_transfer(vehicle_factory, link_to):
-    """ArduPilot cancels an upload after 8 s without an item (a lossy link): the ground restarts it."""
-    vehicle = vehicle_factory(cancel_after=1)
-    items = mission_of(3)
-    upload_mission(link_to(vehicle.port), items, *VEHICLE, ack_timeout_s=0.05, item_timeout_s=0.05, retries=3)
-    assert (vehicle.uploads, vehicle.mission) == (1, items)
-    first_try = ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * 2
+    first_try = ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * items_before_restart
     assert vehicle.received == first_try + ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * len(items)
 
 
