@@ -265,10 +265,34 @@ def reset_for_a_flight(ground: Ground, params: dict[str, float]) -> None:
     assert ground.set_mode(STABILIZE) == mavlink.MAV_RESULT_ACCEPTED
     for message_id in STREAM_DEFAULT_HZ:
         assert ground.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, 0) == 0
+    # the fuzz's leftovers (a PARAM_REQUEST_LIST's PARAM_VALUEs, of which `answered` took only the
+    # last) all came before the acks above: forgotten, so each set below reads its own reply
+    ground.clear()
     for name, value in params.items():
         ground.mav.param_set_send(1, 1, name.encode("ascii"), value, PARAMS[PARAM_INDEX[name]].param_type)
         assert ground.expect("PARAM_VALUE", lambda m, name=name: m.param_id == name).param_value == value
     assert read_params(ground) == params
+
+
+def test_the_reset_reads_each_sets_own_reply_after_a_parameter_stream(tmp_path):
+    """A fuzz batch that ends with PARAM_REQUEST_LIST leaves its PARAM_VALUEs in the inbox (the
+    fuzz takes only the last): the reset must not read a stale one as the answer to its set."""
+    proc, url = start_sitl(tmp_path / "sitl.log")
+    try:
+        ground = Ground(url)
+        params = read_params(ground)
+        name = "BATT_LOW_TIMER"
+        changed = ground.mav.param_set_encode(
+            1, 1, name.encode("ascii"), params[name] + 1, PARAMS[PARAM_INDEX[name]].param_type
+        )
+        for message in (changed, ground.mav.param_request_list_encode(1, 1)):
+            ground.clear()
+            ground.mav.send(message)
+            assert answered(ground, *expected_answer(message)) is not None
+        reset_for_a_flight(ground, params)  # asserts each set's reply, then every value
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
 
 
 @pytest.mark.slow
